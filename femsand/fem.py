@@ -1,0 +1,169 @@
+"""P1 building blocks on triangle meshes: element geometry, gradients, mass and stiffness.
+
+All functions are vectorised over triangles; nothing here loops over nodes or elements.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+from skfem import Basis, BilinearForm, ElementTriP1, MeshTri
+from skfem.helpers import dot, grad
+
+
+@BilinearForm
+def mass_form(u, v, _):
+    r"""Consistent P1 mass: :math:`\int_\Omega u v \, dx`."""
+    return u * v
+
+
+@BilinearForm
+def laplace_form(u, v, _):
+    r"""P1 stiffness: :math:`\int_\Omega \nabla u \cdot \nabla v \, dx`."""
+    return dot(grad(u), grad(v))
+
+
+@dataclass(frozen=True)
+class P1Space:
+    """Geometry and operators of the P1 space on one triangle mesh.
+
+    Attributes
+    ----------
+    basis : skfem.Basis
+        scikit-fem basis of the P1 element (for user forms and quadrature).
+    area : ndarray, shape (T,)
+        Triangle areas.
+    dphi : ndarray, shape (T, 3, 2)
+        Gradient of the three hat functions on each triangle.
+    Gx, Gy : scipy.sparse.csr_matrix, shape (T, N)
+        ``(Gx @ u)[T]`` and ``(Gy @ u)[T]`` are the components of the (constant)
+        gradient of the P1 function with nodal values ``u`` on triangle ``T``.
+    M : scipy.sparse.csr_matrix, shape (N, N)
+        Consistent mass matrix.
+    K : scipy.sparse.csr_matrix, shape (N, N)
+        Stiffness matrix (``K = G^T A G``).
+    """
+
+    basis: Basis
+    area: np.ndarray
+    dphi: np.ndarray
+    Gx: sp.csr_matrix
+    Gy: sp.csr_matrix
+    M: sp.csr_matrix
+    K: sp.csr_matrix
+
+    @property
+    def mesh(self) -> MeshTri:
+        return self.basis.mesh
+
+    def gradient(self, u: np.ndarray) -> np.ndarray:
+        """Per-triangle gradient of the P1 function ``u``, shape (T, 2)."""
+        return np.column_stack((self.Gx @ u, self.Gy @ u))
+
+    def integrate(self, u: np.ndarray) -> float:
+        r"""Exact integral :math:`\int_\Omega u\,dx` of a P1 function."""
+        return float(self.area @ u[self.mesh.t].mean(axis=0))
+
+    def node_volumes(self) -> np.ndarray:
+        """Lumped mass: ``int phi_i dx`` for every node ``i``."""
+        return np.bincount(self.mesh.t.ravel(), weights=np.tile(self.area / 3.0, 3),
+                           minlength=self.mesh.p.shape[1])
+
+
+def triangle_geometry(p: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed areas and hat-function gradients of every triangle.
+
+    Parameters
+    ----------
+    p : ndarray, shape (2, N)
+        Node coordinates.
+    t : ndarray, shape (3, T)
+        Triangle connectivity.
+
+    Returns
+    -------
+    signed_area : ndarray, shape (T,)
+        Positive for counter-clockwise triangles.
+    dphi : ndarray, shape (T, 3, 2)
+        Gradients of the barycentric coordinates.
+    """
+    d1 = p[:, t[1]] - p[:, t[0]]
+    d2 = p[:, t[2]] - p[:, t[0]]
+    det = d1[0] * d2[1] - d1[1] * d2[0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g1 = np.column_stack((d2[1], -d2[0])) / det[:, None]
+        g2 = np.column_stack((-d1[1], d1[0])) / det[:, None]
+        dphi = np.stack((-(g1 + g2), g1, g2), axis=1)
+    return 0.5 * det, dphi
+
+
+def p1_space(mesh: MeshTri) -> P1Space:
+    """Assemble the P1 operators of ``mesh`` (see :class:`P1Space`)."""
+    basis = Basis(mesh, ElementTriP1())
+    signed, dphi = triangle_geometry(mesh.p, mesh.t)
+    area = np.abs(signed)
+    ntri, nnode = mesh.t.shape[1], mesh.p.shape[1]
+    rows = np.repeat(np.arange(ntri), 3)
+    cols = mesh.t.T.ravel()
+    Gx = sp.csr_matrix((dphi[:, :, 0].ravel(), (rows, cols)), shape=(ntri, nnode))
+    Gy = sp.csr_matrix((dphi[:, :, 1].ravel(), (rows, cols)), shape=(ntri, nnode))
+    M = mass_form.assemble(basis).tocsr()
+    K = laplace_form.assemble(basis).tocsr()
+    return P1Space(basis=basis, area=area, dphi=dphi, Gx=Gx, Gy=Gy, M=M, K=K)
+
+
+def locate_points(mesh: MeshTri, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Find the triangle containing each point and its barycentric coordinates.
+
+    Parameters
+    ----------
+    mesh : skfem.MeshTri
+    xy : ndarray, shape (P, 2)
+
+    Returns
+    -------
+    tri : ndarray of int, shape (P,)
+        Containing triangle, ``-1`` for points outside the mesh.
+    bary : ndarray, shape (P, 3)
+        Barycentric coordinates in ``tri`` (undefined where ``tri == -1``).
+    """
+    xy = np.atleast_2d(np.asarray(xy, dtype=float))
+    p, t = mesh.p, mesh.t
+    centroids = p[:, t].mean(axis=1).T
+    tree = cKDTree(centroids)
+    ntri = t.shape[1]
+    tri = np.full(len(xy), -1, dtype=np.int64)
+    bary = np.zeros((len(xy), 3))
+    tol = 1e-12
+
+    def barycentric(cand: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        a = np.moveaxis(p[:, t[0, cand]], 0, -1)
+        d1 = np.moveaxis(p[:, t[1, cand]], 0, -1) - a
+        d2 = np.moveaxis(p[:, t[2, cand]], 0, -1) - a
+        r = pts - a
+        det = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
+        l1 = (r[..., 0] * d2[..., 1] - r[..., 1] * d2[..., 0]) / det
+        l2 = (d1[..., 0] * r[..., 1] - d1[..., 1] * r[..., 0]) / det
+        return np.stack((1.0 - l1 - l2, l1, l2), axis=-1)
+
+    nnear = min(12, ntri)
+    _, cand = tree.query(xy, k=nnear)
+    cand = cand.reshape(len(xy), nnear)
+    lam = barycentric(cand.T, xy[None, :, :])            # (nnear, P, 3)
+    inside = (lam >= -tol).all(axis=-1)
+    found = inside.any(axis=0)
+    first = inside.argmax(axis=0)
+    idx = np.nonzero(found)[0]
+    tri[idx] = cand[idx, first[idx]]
+    bary[idx] = lam[first[idx], idx]
+    # rare points (sliver neighbourhoods, boundary): search all triangles in chunks
+    for i in np.nonzero(~found)[0]:
+        lam_all = barycentric(np.arange(ntri), xy[i][None, :])
+        ok = np.nonzero((lam_all >= -tol).all(axis=-1))[0]
+        if ok.size:
+            tri[i] = ok[0]
+            bary[i] = lam_all[ok[0]]
+    return tri, bary

@@ -1,0 +1,88 @@
+"""Built-in unstructured meshes generated with gmsh (disk, rectangle)."""
+
+from __future__ import annotations
+
+import numpy as np
+from skfem import MeshTri
+
+
+def _generate(build, h: float) -> MeshTri:
+    """Run gmsh on the geometry made by ``build()`` and return a MeshTri with the
+    named boundary groups that ``build`` returned as ``{name: [curve tags]}``."""
+    import gmsh
+
+    owner = not gmsh.isInitialized()
+    if owner:
+        gmsh.initialize(interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("femsand")
+        curves = build(gmsh)
+        gmsh.model.occ.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.5 * h)
+        gmsh.option.setNumber("Mesh.Algorithm", 6)
+        gmsh.model.mesh.generate(2)
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
+        index[tags.astype(np.int64)] = np.arange(tags.size)
+        p = coords.reshape(-1, 3)[:, :2].T.copy()
+        etypes, _, enodes = gmsh.model.mesh.getElements(2)
+        tri = [index[n.astype(np.int64)].reshape(-1, 3) for et, n in zip(etypes, enodes) if et == 2]
+        t = np.vstack(tri).T
+        lines = {}
+        for name, tags_ in curves.items():
+            segs = []
+            for c in tags_:
+                ets, _, ens = gmsh.model.mesh.getElements(1, c)
+                segs += [index[n.astype(np.int64)].reshape(-1, 2) for et, n in zip(ets, ens) if et == 1]
+            lines[name] = np.vstack(segs)
+    finally:
+        gmsh.model.remove()
+        if owner:
+            gmsh.finalize()
+    # drop nodes not used by triangles (gmsh's geometry points are used anyway)
+    used = np.unique(t)
+    remap = np.full(p.shape[1], -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    mesh = MeshTri(np.ascontiguousarray(p[:, used]), np.ascontiguousarray(remap[t]))
+    return mesh.with_boundaries(_facets_of_lines(mesh, {k: remap[v] for k, v in lines.items()}))
+
+
+def _facets_of_lines(mesh: MeshTri, lines: dict) -> dict:
+    """Map node-pair segments to facet indices of ``mesh``."""
+    f = np.sort(mesh.facets, axis=0)
+    n = mesh.p.shape[1]
+    key = f[0].astype(np.int64) * n + f[1]
+    order = np.argsort(key)
+    out = {}
+    for name, seg in lines.items():
+        s = np.sort(seg, axis=1)
+        k = s[:, 0] * n + s[:, 1]
+        pos = np.searchsorted(key[order], k)
+        out[name] = np.sort(order[pos])
+    return out
+
+
+def disk_mesh(radius: float, h: float, center=(0.0, 0.0)) -> MeshTri:
+    """Unstructured triangle mesh of a disk, boundary group ``"circle"``."""
+    def build(gmsh):
+        gmsh.model.occ.addDisk(center[0], center[1], 0.0, radius, radius)
+        gmsh.model.occ.synchronize()
+        return {"circle": [c for _, c in gmsh.model.getEntities(1)]}
+    return _generate(build, h)
+
+
+def rectangle_mesh(lower, upper, h: float) -> MeshTri:
+    """Unstructured triangle mesh of a rectangle, groups left/right/bottom/top."""
+    (x0, y0), (x1, y1) = lower, upper
+
+    def build(gmsh):
+        occ = gmsh.model.occ
+        p = [occ.addPoint(x0, y0, 0), occ.addPoint(x1, y0, 0),
+             occ.addPoint(x1, y1, 0), occ.addPoint(x0, y1, 0)]
+        c = [occ.addLine(p[0], p[1]), occ.addLine(p[1], p[2]),
+             occ.addLine(p[2], p[3]), occ.addLine(p[3], p[0])]
+        occ.addPlaneSurface([occ.addCurveLoop(c)])
+        return {"bottom": [c[0]], "right": [c[1]], "top": [c[2]], "left": [c[3]]}
+    return _generate(build, h)

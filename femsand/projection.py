@@ -1,0 +1,104 @@
+"""The discrete projection problem solved at every step of the variational model.
+
+On P1 triangles the gradient of a trial surface is constant on each triangle, so the
+admissible set ``K_h = {phi : |grad phi| <= k on every triangle, phi = h0 on Gamma1}``
+is an intersection of one second-order cone per triangle.  After the Dirichlet nodes
+are eliminated (``phi = E x + phi_D``) one implicit Euler step is the problem
+
+.. math::
+
+    \\min_x \\tfrac12 x^T M x - b^T x
+    \\quad\\text{s.t.}\\quad |g_T(x)| \\le k_T,\\qquad g_T(x) = (G_x x + c_x,\\ G_y x + c_y)_T .
+
+Its KKT conditions, with one vector multiplier ``lam_T`` per triangle, read
+
+.. math::
+
+    M x - b + G_x^T (A\\,\\lambda_x) + G_y^T (A\\,\\lambda_y) = 0,\\qquad
+    \\lambda_T = \\mu_T\\, g_T / |g_T|,\\ \\mu_T \\ge 0,\\ \\mu_T (k_T - |g_T|) = 0,
+
+with ``A = diag(area)``.  In the time step ``lam = -tau q``: the multiplier is the
+surface flux of rolling grains.  Every solver backend takes a :class:`ProjectionProblem`
+and returns a :class:`ProjectionSolution` in this convention.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+
+@dataclass
+class ProjectionProblem:
+    """Data of one projection step (free degrees of freedom only).
+
+    Attributes
+    ----------
+    M : scipy.sparse.csr_matrix, shape (n, n)
+        Symmetric positive definite mass matrix on the free nodes.
+    b : ndarray, shape (n,)
+        Linear term of the objective ``1/2 x^T M x - b^T x``.
+    Gx, Gy : scipy.sparse.csr_matrix, shape (T, n)
+        Per-triangle gradient components acting on the free nodes.
+    c : ndarray, shape (T, 2)
+        Gradient contribution of the fixed (Dirichlet) nodes.
+    area : ndarray, shape (T,)
+        Triangle areas (all positive).
+    k : ndarray, shape (T,)
+        Largest admissible slope per triangle (all positive).
+    """
+
+    M: sp.csr_matrix
+    b: np.ndarray
+    Gx: sp.csr_matrix
+    Gy: sp.csr_matrix
+    c: np.ndarray
+    area: np.ndarray
+    k: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.M.shape[0]
+
+    @property
+    def ntri(self) -> int:
+        return self.area.shape[0]
+
+    def gradients(self, x: np.ndarray) -> np.ndarray:
+        """Per-triangle gradient ``g_T(x)``, shape (T, 2)."""
+        return np.column_stack((self.Gx @ x + self.c[:, 0], self.Gy @ x + self.c[:, 1]))
+
+    def stationarity_residual(self, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """``M x - b + G^T A lam``: zero at a KKT point."""
+        return (self.M @ x - self.b + self.Gx.T @ (self.area * lam[:, 0])
+                + self.Gy.T @ (self.area * lam[:, 1]))
+
+
+@dataclass
+class ProjectionSolution:
+    """Result of one projection solve.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n,)
+        Minimiser on the free nodes.
+    lam : ndarray, shape (T, 2)
+        Multiplier per triangle in the convention of :class:`ProjectionProblem`.
+    iterations : int
+        Outer iterations of the solver.
+    linear_solves : int
+        Linear systems solved (factorisations or preconditioned Krylov solves).
+    residuals : dict
+        Final residuals reached (names depend on the solver, all relative).
+    state : dict
+        Solver state worth reusing as a warm start for the next step.
+    """
+
+    x: np.ndarray
+    lam: np.ndarray
+    iterations: int
+    linear_solves: int
+    residuals: dict = field(default_factory=dict)
+    state: dict = field(default_factory=dict)
