@@ -1,0 +1,32 @@
+"""femsand: finite-element simulation of growing and flowing sand-pile surfaces.
+
+Two models on unstructured triangle meshes:
+
+* :class:`VariationalModel` -- the critical-slope model of pile growth as an
+  evolutionary variational inequality (Prigozhin), solved as one cone-constrained
+  projection per implicit step; the multiplier is the surface flux.
+
+Typical use::
+
+    import femsand as fs
+    dom = fs.Domain.disk(radius=1.0, h=0.03)
+    model = fs.VariationalModel(dom, k=1.0, support=0.0,
+                                source=fs.PointSource((0.0, 0.0), rate=1.0))
+    result = model.run(t_end=1.0, dt=0.05, output="out/cone")
+"""
+
+from . import analytic, diagnostics
+from .domain import Domain
+from .errors import BoundaryError, ConvergenceError, FemsandError, InputError, MeshError
+from .sources import (DiskSource, FunctionSource, NoSource, PointSource, Source, SourceSum,
+                      UniformSource)
+from .vi import VariationalModel, VariationalResult
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Domain", "VariationalModel", "VariationalResult",
+    "Source", "PointSource", "DiskSource", "UniformSource", "FunctionSource", "NoSource",
+    "SourceSum", "FemsandError", "InputError", "MeshError", "BoundaryError",
+    "ConvergenceError", "analytic", "diagnostics", "__version__",
+]

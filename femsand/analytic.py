@@ -1,0 +1,50 @@
+r"""Exact solutions of the variational model, for tests and refinement studies.
+
+All functions take numpy arrays of coordinates and return nodal heights above a flat
+support ``h0 = 0`` (unless stated otherwise).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def cone_height(t: float, rate: float = 1.0, k: float = 1.0) -> float:
+    r"""Apex height of the cone grown by a point source: :math:`\pi H^3 / (3k^2) = Q t`."""
+    return float(np.cbrt(3.0 * k ** 2 * rate * t / np.pi))
+
+
+def cone(x, y, t: float, center=(0.0, 0.0), rate: float = 1.0, k: float = 1.0) -> np.ndarray:
+    r"""Growing cone :math:`h = \max(0, H(t) - k|x - x_0|)` on a flat support
+    (valid until the cone reaches the open boundary)."""
+    r = np.hypot(np.asarray(x) - center[0], np.asarray(y) - center[1])
+    return np.maximum(0.0, cone_height(t, rate, k) - k * r)
+
+
+def cone_arrival_time(distance: float, rate: float = 1.0, k: float = 1.0) -> float:
+    r"""Time :math:`t^* = \pi k d^3 / (3 Q)` at which the cone foot reaches distance ``d``."""
+    return float(np.pi * k * distance ** 3 / (3.0 * rate))
+
+
+def table(distance, t: float, intensity: float, k: float = 1.0) -> np.ndarray:
+    r"""Uniform source on an open flat table: :math:`h = \min(w t, k d)`, ``d`` the
+    distance to the open boundary (inside the domain, walls respected)."""
+    return np.minimum(intensity * t, k * np.asarray(distance))
+
+
+def disc_table_flux(r, t: float, intensity: float, radius: float = 1.0, k: float = 1.0) -> np.ndarray:
+    r"""Flux magnitude on an open disc table under a uniform source:
+    :math:`|q| = (w/2)(r^2 - r_0^2)/r` for :math:`r > r_0 = R - w t / k`, else 0."""
+    r = np.asarray(r, dtype=float)
+    r0 = max(radius - intensity * t / k, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = 0.5 * intensity * (r ** 2 - r0 ** 2) / r
+    return np.where(r > r0, q, 0.0)
+
+
+def closed_container(x, y, t: float, area: float, center=(0.0, 0.0), rate: float = 1.0,
+                     k: float = 1.0, c0: float = 0.0) -> np.ndarray:
+    r"""Walls only, floor covered: :math:`h = c(t) - k|x - x_0|` with
+    :math:`dc/dt = Q / |\Omega|` (``c0`` is ``c`` at ``t = 0``)."""
+    r = np.hypot(np.asarray(x) - center[0], np.asarray(y) - center[1])
+    return c0 + rate * t / area - k * r

@@ -1,0 +1,38 @@
+"""Diagnostics: volumes, mass balance, slope excess, error norms."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .fem import P1Space
+
+
+def volume(space: P1Space, thickness: np.ndarray) -> float:
+    r"""Volume :math:`\int_\Omega (h - h_0)\,dx` of the P1 thickness field (exact)."""
+    return space.integrate(thickness)
+
+
+def slope(space: P1Space, h: np.ndarray) -> np.ndarray:
+    """``|grad h|`` on every triangle, shape (T,)."""
+    g = space.gradient(h)
+    return np.hypot(g[:, 0], g[:, 1])
+
+
+def max_slope_ratio(space: P1Space, h: np.ndarray, k: np.ndarray) -> float:
+    """``max_T |grad h|_T / k_T``: at most 1 for an admissible surface."""
+    return float(np.max(slope(space, h) / k))
+
+
+def balance_error(volume: np.ndarray, inflow: np.ndarray, outflow: np.ndarray) -> np.ndarray:
+    """Relative mass-balance error ``|V - (I - O)| / max(I, V, tiny)`` at each time."""
+    volume, inflow, outflow = map(np.asarray, (volume, inflow, outflow))
+    scale = np.maximum(np.maximum(np.abs(inflow), np.abs(volume)), 1e-300)
+    return np.abs(volume - (inflow - outflow)) / scale
+
+
+def error_norms(space: P1Space, u: np.ndarray, exact: np.ndarray) -> dict[str, float]:
+    """L1, L2 (P1 mass-matrix) and max nodal norms of ``u - exact`` (nodal arrays)."""
+    e = u - exact
+    return {"L1": space.integrate(np.abs(e)),
+            "L2": float(np.sqrt(max(e @ (space.M @ e), 0.0))),
+            "Linf": float(np.max(np.abs(e)))}
