@@ -1,0 +1,25 @@
+import numpy as np
+
+from femsand.cli import bundled_mesh, main
+
+
+def test_info_prints_parts(capsys):
+    assert main(["info", str(bundled_mesh("bin"))]) == 0
+    out = capsys.readouterr().out
+    assert "triangles: 1872" in out and "wall (Gamma2)" in out and "smallest angle" in out
+
+
+def test_info_reports_bad_group_as_error(capsys):
+    assert main(["info", str(bundled_mesh("bin")), "--open", "spout"]) == 2
+    assert "unknown boundary group(s) ['spout']" in capsys.readouterr().err
+
+
+def test_demo_runs_and_balances(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--steps", "3", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "mass balance" in out and (tmp_path / "cone.pvd").is_file()
+    line = [s for s in out.splitlines() if "relative error" in s][0]
+    assert float(line.rsplit("relative error", 1)[1].strip(" )")) < 1e-8
+    apex = [s for s in out.splitlines() if s.startswith("apex height")][0]
+    assert abs(float(apex.split("relative difference")[1].split(")")[0])) < 0.05
+    assert len(list((tmp_path / "cone").glob("step_*.vtu"))) == 4
