@@ -18,8 +18,9 @@ Typical use::
 from . import analytic, diagnostics
 from .domain import Domain
 from .errors import BoundaryError, ConvergenceError, FemsandError, InputError, MeshError
-from .sources import (DiskSource, FunctionSource, NoSource, PointSource, Source, SourceSum,
-                      UniformSource)
+from .sources import (DiskSource, FunctionSource, MovingSource, NoSource, PointSource, Source,
+                      SourceSum, TimeWindow, UniformSource)
+from .stepping import Event
 from .vi import VariationalModel, VariationalResult
 
 __version__ = "0.1.0"
@@ -27,6 +28,6 @@ __version__ = "0.1.0"
 __all__ = [
     "Domain", "VariationalModel", "VariationalResult",
     "Source", "PointSource", "DiskSource", "UniformSource", "FunctionSource", "NoSource",
-    "SourceSum", "FemsandError", "InputError", "MeshError", "BoundaryError",
+    "SourceSum", "MovingSource", "TimeWindow", "Event", "FemsandError", "InputError", "MeshError", "BoundaryError",
     "ConvergenceError", "analytic", "diagnostics", "__version__",
 ]

@@ -59,14 +59,17 @@ class SeriesWriter:
     p, t : node coordinates (2, N) and triangles (3, T) of the mesh.
     """
 
-    def __init__(self, prefix: str | os.PathLike, p: np.ndarray, t: np.ndarray):
+    def __init__(self, prefix: str | os.PathLike, p: np.ndarray, t: np.ndarray,
+                 entries: list[tuple[float, str]] | None = None):
         prefix = Path(prefix)
         if prefix.suffix == ".pvd":
             prefix = prefix.with_suffix("")
         self.pvd = prefix.with_suffix(".pvd")
         self.folder = prefix
         self.p, self.t = p, t
-        self.entries: list[tuple[float, str]] = []
+        #: (time, relative file) of every step written; a resumed run passes the
+        #: entries of its checkpoint and continues the numbering after them
+        self.entries: list[tuple[float, str]] = list(entries or [])
         self.folder.mkdir(parents=True, exist_ok=True)
 
     def write(self, time: float, point_data: dict, cell_data: dict) -> Path:
@@ -96,3 +99,37 @@ def read_pvd(path: str | os.PathLike) -> list[tuple[float, Path]]:
     root = ET.parse(path).getroot()
     return [(float(d.get("timestep")), path.parent / d.get("file"))
             for d in root.iter("DataSet")]
+
+
+def write_history_csv(path: str | os.PathLike, columns: dict[str, np.ndarray]) -> None:
+    """Write equal-length columns as a CSV file (atomically)."""
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
+    lines = [",".join(names)] + [",".join(f"{v:.17g}" for v in row) for row in data]
+    _atomic_write_text(Path(path), "\n".join(lines) + "\n")
+
+
+def save_checkpoint(path: str | os.PathLike, state: dict) -> None:
+    """Save a dict of arrays and scalars as ``.npz``, atomically (temporary name, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **state)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """Load a checkpoint written by :func:`save_checkpoint`."""
+    from .errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"checkpoint file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except Exception as exc:
+        raise InputError(f"cannot read checkpoint {path}: {exc}") from exc

@@ -27,6 +27,18 @@ class Source:
         """Nodal load vector ``F_i = int w(., t) phi_i dx``, shape (N,)."""
         raise NotImplementedError
 
+    def step_load(self, space: P1Space, t0: float, t1: float) -> np.ndarray:
+        r"""Mean load over a time step, :math:`\frac{1}{t_1 - t_0}\int_{t_0}^{t_1} F(t)\,dt`.
+
+        The default is the midpoint rule (exact for steady sources); time windows and
+        moving sources integrate exactly or with sub-samples along the step.
+        """
+        return self.load(space, 0.5 * (t0 + t1))
+
+    def between(self, start: float = 0.0, stop: float = np.inf) -> "TimeWindow":
+        """This source switched on for ``start <= t < stop`` only."""
+        return TimeWindow(self, start, stop)
+
     def __add__(self, other: "Source") -> "SourceSum":
         return SourceSum([self, as_source(other)])
 
@@ -46,8 +58,127 @@ class SourceSum(Source):
     def load(self, space: P1Space, t: float) -> np.ndarray:
         return sum((p.load(space, t) for p in self.parts), np.zeros(space.M.shape[0]))
 
+    def step_load(self, space: P1Space, t0: float, t1: float) -> np.ndarray:
+        return sum((p.step_load(space, t0, t1) for p in self.parts), np.zeros(space.M.shape[0]))
+
     def __repr__(self) -> str:
         return " + ".join(map(repr, self.parts))
+
+
+class TimeWindow(Source):
+    """A source switched on for ``start <= t < stop`` only.
+
+    Its mean load over a step is the inner source's mean load over the part of the
+    step inside the window, times the fraction of the step that part covers, so
+    the inflow is exact when the window opens or closes inside a step.
+    """
+
+    steady = False
+
+    def __init__(self, source: "SourceLike", start: float = 0.0, stop: float = np.inf):
+        self.source = as_source(source)
+        start, stop = float(start), float(stop)
+        if not (np.isfinite(start) and start >= 0) or np.isnan(stop) or stop <= start:
+            raise InputError(f"time window needs 0 <= start < stop, got start={start}, stop={stop}")
+        self.start, self.stop = start, stop
+
+    def load(self, space: P1Space, t: float) -> np.ndarray:
+        if self.start <= t < self.stop:
+            return self.source.load(space, t)
+        return np.zeros(space.M.shape[0])
+
+    def step_load(self, space: P1Space, t0: float, t1: float) -> np.ndarray:
+        a, b = max(t0, self.start), min(t1, self.stop)
+        if b <= a:
+            return np.zeros(space.M.shape[0])
+        return (b - a) / (t1 - t0) * self.source.step_load(space, a, b)
+
+    def __repr__(self) -> str:
+        return f"{self.source!r}.between({self.start}, {self.stop})"
+
+
+class MovingSource(Source):
+    r"""A point or disc source travelling along a polyline at constant speed.
+
+    A stacker building a windrow: the source starts at ``path[0]`` at time ``start``
+    and moves along the polyline at ``speed``; at the end it stops there
+    (``mode="stop"``) or turns back (``mode="bounce"``).  Over a step the load is the
+    average of ``substeps`` positions spread over the step (and over the distance
+    travelled), so the deposited volume is exact and the ridge is continuous.
+
+    Parameters
+    ----------
+    path : sequence of (x, y)
+        At least two points.
+    speed : float
+        Distance per unit time, ``>= 0``.
+    rate : float
+        Volume per unit time, ``>= 0``.
+    radius : float
+        0 for a point source, else the radius of a uniform disc source.
+    start : float
+        Time at which the source is at ``path[0]``.
+    """
+
+    steady = False
+
+    def __init__(self, path, speed: float, rate: float = 1.0, radius: float = 0.0,
+                 start: float = 0.0, mode: str = "stop", substeps: int | None = None):
+        pts = np.asarray(path, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.isfinite(pts).all():
+            raise InputError(f"MovingSource path must be two or more finite (x, y) points, got {path!r}")
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        if seg.sum() <= 0:
+            raise InputError("MovingSource path has zero length")
+        if not np.isfinite(speed) or speed < 0:
+            raise InputError(f"MovingSource speed must be >= 0 and finite, got {speed!r}")
+        if mode not in ("stop", "bounce"):
+            raise InputError(f"MovingSource mode must be 'stop' or 'bounce', got {mode!r}")
+        if not np.isfinite(radius) or radius < 0:
+            raise InputError(f"MovingSource radius must be >= 0, got {radius!r}")
+        self.path, self.speed, self.mode = pts, float(speed), mode
+        self.rate = _rate(rate, "MovingSource rate")
+        self.radius, self.start = float(radius), float(start)
+        self.substeps = substeps
+        self._arc = np.concatenate(([0.0], np.cumsum(seg)))
+
+    def position(self, t) -> np.ndarray:
+        """Position(s) of the source at time(s) ``t``, shape (..., 2)."""
+        s = self.speed * np.maximum(np.asarray(t, dtype=float) - self.start, 0.0)
+        L = self._arc[-1]
+        if self.mode == "stop":
+            s = np.minimum(s, L)
+        else:
+            s = np.mod(s, 2 * L)
+            s = np.where(s > L, 2 * L - s, s)
+        x = np.interp(s, self._arc, self.path[:, 0])
+        y = np.interp(s, self._arc, self.path[:, 1])
+        return np.stack((x, y), axis=-1)
+
+    def _load_at(self, space: P1Space, centers: np.ndarray) -> np.ndarray:
+        w = np.full(len(centers), self.rate / len(centers))
+        if self.radius == 0.0:
+            return dirac_load(space, centers, w, "MovingSource", allow_outside=False)
+        disk = DiskSource((0.0, 0.0), self.radius, 1.0)
+        pts, qw = disk.quadrature(float(np.sqrt(space.area.mean())))
+        allp = (centers[:, None, :] + pts[None, :, :]).reshape(-1, 2)
+        return dirac_load(space, allp, (w[:, None] * qw[None, :]).ravel(), "MovingSource",
+                          allow_outside=True)
+
+    def load(self, space: P1Space, t: float) -> np.ndarray:
+        return self._load_at(space, self.position(t)[None, :])
+
+    def step_load(self, space: P1Space, t0: float, t1: float) -> np.ndarray:
+        n = self.substeps
+        if n is None:
+            h = float(np.sqrt(space.area.mean()))
+            n = int(np.clip(np.ceil(2 * self.speed * (t1 - t0) / h), 1, 200))
+        ts = t0 + (np.arange(n) + 0.5) / n * (t1 - t0)
+        return self._load_at(space, self.position(ts))
+
+    def __repr__(self) -> str:
+        return (f"MovingSource(path={self.path.tolist()}, speed={self.speed}, rate={self.rate}, "
+                f"radius={self.radius})")
 
 
 class PointSource(Source):

@@ -6,7 +6,55 @@ import math
 
 import numpy as np
 
+from dataclasses import dataclass
+from typing import Any
+
 from .errors import InputError
+
+#: Marks an :class:`Event` field that leaves the model unchanged.
+KEEP: Any = "keep"
+
+
+@dataclass(frozen=True)
+class Event:
+    """A change of the model at time ``time``: an avalanche trigger or a source switch.
+
+    The step that starts at ``time`` projects onto the new admissible set, i.e. the
+    pile slides instantaneously to the nearest admissible surface (Prigozhin 1994;
+    Evans, Feldman and Gariepy 1997), and the output after that step shows the jump.
+
+    Parameters
+    ----------
+    time : float
+        When the change happens (``> 0``); it is added to the step sequence.
+    k : float, array or callable, optional
+        New tangent of the angle of repose (e.g. a drop after wetting or vibration).
+    open, wall : boundary specifications, optional
+        New open / wall parts (as for :class:`~femsand.domain.Domain`); e.g.
+        ``open="all"`` when a retaining wall is removed.
+    source : Source or anything ``as_source`` takes, optional
+        New source (``None`` switches every source off).
+    """
+
+    time: float
+    k: Any = KEEP
+    open: Any = KEEP
+    wall: Any = KEEP
+    source: Any = KEEP
+
+    def __post_init__(self):
+        if not isinstance(self.time, (int, float, np.floating)) or not math.isfinite(self.time) \
+                or self.time <= 0:
+            raise InputError(f"event time must be a positive finite number, got {self.time!r}")
+
+
+def with_event_times(times: np.ndarray, events: list[Event]) -> np.ndarray:
+    """The step sequence ``times`` with every event time inside ``(0, t_end)`` added."""
+    extra = [e.time for e in events if 0 < e.time < times[-1]]
+    allt = np.unique(np.concatenate((times, extra)))
+    # drop steps shorter than 1e-9 of the step size that an event time would create
+    keep = np.concatenate(([True], np.diff(allt) > 1e-9 * max(np.diff(times).max(), 1e-300)))
+    return allt[keep]
 
 
 def time_grid(t_end: float, dt: float) -> np.ndarray:

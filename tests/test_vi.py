@@ -149,3 +149,12 @@ def test_bad_times_write_nothing(coarse_disk, tmp_path, t_end, dt):
     with pytest.raises(fs.InputError, match="must be a positive finite number"):
         model.run(t_end=t_end, dt=dt, output=str(tmp_path / "run"))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_thousand_steps_in_a_closed_box_conserve_volume():
+    dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.25, open=[], wall="all")
+    src = fs.MovingSource([(0.2, 0.2), (0.8, 0.7)], speed=0.5, rate=1.0, mode="bounce")
+    res = fs.VariationalModel(dom, k=1.0, source=src).run(t_end=1.0, dt=1e-3)
+    assert len(res.times) == 1001
+    np.testing.assert_allclose(res.volume, res.inflow, rtol=1e-10, atol=1e-15)
+    _check_admissible(res)

@@ -1,0 +1,93 @@
+"""Checkpoints: interrupted runs resume to the same answer; solver errors name the step."""
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import femsand as fs
+from femsand.output import read_pvd
+
+SETUP = """
+import femsand as fs
+dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.1, open="bottom")
+model = fs.VariationalModel(dom, k=1.0, source=fs.DiskSource((0.5, 0.6), 0.15, 1.0),
+                            solver="{solver}")
+kw = dict(t_end=1.0, dt=0.1, events=[fs.Event(0.55, k=0.8)])
+"""
+
+
+def _model(solver="ipm"):
+    ns = {}
+    exec(SETUP.format(solver=solver), ns)
+    return ns["model"], ns["kw"]
+
+
+@pytest.mark.parametrize("solver", ["ipm", "alg2"])
+def test_interrupt_and_resume_matches_uninterrupted_run(tmp_path, solver):
+    model, kw = _model(solver)
+    ref = model.run(**kw)
+
+    def stop(t, *a):
+        if t > 0.45:
+            raise KeyboardInterrupt
+
+    ck = tmp_path / "state.npz"
+    with pytest.raises(KeyboardInterrupt):
+        model.run(**kw, checkpoint=str(ck), checkpoint_every=3, callback=stop,
+                  output=str(tmp_path / "run"))
+    res = model.run(**kw, checkpoint=str(ck), resume=str(ck), output=str(tmp_path / "run"))
+    np.testing.assert_allclose(res.h, ref.h, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.flux, ref.flux, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.volume, ref.volume, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.outflow, ref.outflow, rtol=0, atol=1e-12)
+    entries = read_pvd(tmp_path / "run.pvd")
+    np.testing.assert_allclose([t for t, _ in entries], ref.times)
+    assert len({str(p) for _, p in entries}) == len(entries)
+
+
+def test_killed_process_resumes(tmp_path):
+    script = SETUP.format(solver="ipm") + textwrap.dedent(f"""
+        import os, signal
+        def die(t, *a):
+            if t > 0.65:
+                os.kill(os.getpid(), signal.SIGKILL)
+        model.run(**kw, checkpoint={str(tmp_path / 'ck.npz')!r}, checkpoint_every=1,
+                  output={str(tmp_path / 'run')!r}, callback=die)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == -9, proc.stderr
+    model, kw = _model("ipm")
+    part = read_pvd(tmp_path / "run.pvd")
+    assert 0.65 < part[-1][0] < 1.0            # killed mid-run, the series is readable
+    res = model.run(**kw, resume=str(tmp_path / "ck.npz"), output=str(tmp_path / "run"))
+    ref = model.run(**kw)
+    np.testing.assert_allclose(res.h, ref.h, rtol=0, atol=1e-12)
+    entries = read_pvd(tmp_path / "run.pvd")
+    np.testing.assert_allclose([t for t, _ in entries], ref.times)
+    assert all(p.is_file() for _, p in entries)
+    assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_resume_with_other_parameters_is_refused(tmp_path):
+    model, kw = _model()
+    ck = tmp_path / "c.npz"
+    model.run(**kw, checkpoint=str(ck))
+    with pytest.raises(fs.InputError, match="other times"):
+        model.run(t_end=2.0, dt=0.1, resume=str(ck))
+    with pytest.raises(fs.InputError, match="not found"):
+        model.run(**kw, resume=str(tmp_path / "none.npz"))
+
+
+def test_solver_failure_names_step_and_time_and_keeps_last_state(tmp_path):
+    dom = fs.Domain.disk(1.0, h=0.15)
+    model = fs.VariationalModel(dom, k=1.0, source=fs.PointSource((0, 0), 1.0), solver="alg2",
+                                solver_options=dict(max_iter=30))
+    ck = tmp_path / "c.npz"
+    with pytest.raises(fs.ConvergenceError, match=r"step 1 \(t = 0 -> 0.1.*residual") as e:
+        model.run(t_end=0.3, dt=0.1, checkpoint=str(ck))
+    assert e.value.residual > 0
+    assert ck.is_file()
