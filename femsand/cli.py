@@ -1,4 +1,4 @@
-"""Command line: ``femsand demo | info MESH``."""
+"""Command line: ``femsand demo | run CASE.toml | info MESH``."""
 
 from __future__ import annotations
 
@@ -50,6 +50,37 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run(args: argparse.Namespace) -> int:
+    from .case import load_case
+
+    case = load_case(args.case)
+    dom = case.domain()
+    model = case.make_model(dom)          # every input is checked before computing
+    prefix = case.output_prefix(args.out)
+    kw = case.run_kwargs(prefix)
+    if prefix:
+        ck = prefix + ".checkpoint.npz"
+        kw.update(checkpoint=ck, checkpoint_every=args.checkpoint_every)
+        if args.resume:
+            kw["resume"] = ck
+    print(f"femsand run {args.case}: {dom.nnodes} nodes, {dom.ntriangles} triangles, "
+          f"model {case.model.get('type', 'variational')}")
+    t0 = time.perf_counter()
+    res = model.run(progress=not args.quiet, **kw)
+    print(f"{len(res.times) - 1} steps in {time.perf_counter() - t0:.2f} s")
+    print("mass balance: " + res.mass_balance_line())
+    for name, v in getattr(res, "outflow_by_part", {}).items():
+        print(f"  outflow through {name}: {v[-1]:.8g}")
+    if prefix:
+        print(f"wrote {res.output}")
+        if case.output.get("png", False):
+            from .plotting import plot_surface
+
+            png = plot_surface(res, prefix + ".png")
+            print(f"wrote {png}")
+    return 0
+
+
 def _info(args: argparse.Namespace) -> int:
     import femsand as fs
 
@@ -70,6 +101,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--solver", default="auto", help="ipm, clarabel, alg2 or auto")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_demo)
+    p = sub.add_parser("run", help="run a case file (TOML): mesh, model, sources, times, output")
+    p.add_argument("case", help="case file, see examples/cases/")
+    p.add_argument("--out", default=None, help="output folder (default: [output].folder)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--checkpoint-every", type=int, default=10,
+                   help="steps between checkpoints (default 10)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run from its checkpoint")
+    p.set_defaults(func=_run)
     p = sub.add_parser("info", help="describe a mesh: nodes, triangles, boundary parts, angles")
     p.add_argument("mesh", help="mesh file (gmsh .msh or any format meshio reads)")
     p.add_argument("--open", default="open", help="open boundary group (default 'open')")

@@ -471,7 +471,9 @@ class _RunState:
     def balance(self, n: int) -> float:
         return float(diagnostics.balance_error(self.vol[n], self.inflow[n], self.outflow[n]))
 
-    def history(self, parts, upto: int) -> dict:
+    def history(self, parts, last: int) -> dict:
+        """Columns of the history CSV for time levels ``0 .. last``."""
+        upto = last + 1
         cols = {"time": self.times[:upto], "volume": self.vol[:upto],
                 "inflow": self.inflow[:upto], "outflow": self.outflow[:upto]}
         for i, name in enumerate(parts):

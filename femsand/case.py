@@ -1,0 +1,366 @@
+"""Case files: one TOML file describes a whole run (mesh, model, sources, times, output).
+
+Every key is checked before any computation; an error names the key path and what
+was expected.  Example::
+
+    [mesh]
+    file = "../../meshes/bin.msh"     # relative to the case file
+    open = "open"                      # group name(s), "all" or "rest"
+    wall = "wall"
+
+    [model]
+    type = "variational"
+    k = 1.0
+    support = 0.0                      # a number, {gradient = [gx, gy], offset = c}
+
+    [[sources]]
+    type = "point"                     # point | disk | uniform | moving
+    center = [1.0, 0.5]
+    rate = 1.0
+    stop = 2.0                         # optional time window: start, stop
+
+    [time]
+    t_end = 3.0
+    dt = 0.1
+
+    [[events]]
+    time = 2.5
+    open = ["open", "wall"]            # the walls are removed: an avalanche
+
+    [output]
+    folder = "out"                     # relative to the working directory
+    name = "bin"
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+
+_NUM = (int, float)
+
+
+class CaseError(InputError):
+    """An invalid case file; the message names the key path."""
+
+
+@dataclass
+class Case:
+    """A validated case file."""
+
+    path: Path
+    mesh: dict
+    model: dict
+    sources: list
+    time: dict
+    events: list
+    output: dict
+    raw: dict = field(repr=False, default_factory=dict)
+
+    # ------------------------------------------------------------ building the run
+    def domain(self, refine: int | None = None):
+        from .domain import Domain
+
+        m = self.mesh
+        if "file" in m:
+            f = Path(m["file"])
+            f = f if f.is_absolute() else self.path.parent / f
+            dom = Domain.from_file(f, open=m.get("open", "open"), wall=m.get("wall", "wall"))
+        elif m["shape"] == "disk":
+            dom = Domain.disk(m.get("radius", 1.0), h=m["h"], center=tuple(m.get("center", (0, 0))),
+                              open=m.get("open", "all"), wall=m.get("wall"))
+        else:
+            dom = Domain.rectangle(tuple(m["lower"]), tuple(m["upper"]), h=m["h"],
+                                   open=m.get("open", "all"), wall=m.get("wall"))
+        n = m.get("refine", 0) if refine is None else refine
+        return dom.refined(n) if n else dom
+
+    def source(self):
+        from . import sources as S
+
+        out = []
+        for s in self.sources:
+            kind = s["type"]
+            if kind == "point":
+                src = S.PointSource(tuple(s["center"]), s["rate"])
+            elif kind == "disk":
+                src = S.DiskSource(tuple(s["center"]), s["radius"], s["rate"])
+            elif kind == "uniform":
+                src = S.UniformSource(s["intensity"])
+            else:
+                src = S.MovingSource(s["path"], s["speed"], s["rate"], s.get("radius", 0.0),
+                                     s.get("start", 0.0), s.get("mode", "stop"))
+            if kind != "moving" and ("start" in s or "stop" in s):
+                src = src.between(s.get("start", 0.0), s.get("stop", math.inf))
+            elif kind == "moving" and "stop" in s:
+                src = src.between(s.get("start", 0.0), s["stop"])
+            out.append(src)
+        return S.SourceSum(out) if out else S.NoSource()
+
+    def support(self):
+        s = self.model.get("support", 0.0)
+        if isinstance(s, dict):
+            gx, gy = s.get("gradient", (0.0, 0.0))
+            c = s.get("offset", 0.0)
+            return lambda x, y: c + gx * x + gy * y
+        return float(s)
+
+    def make_model(self, domain):
+        """The model of this case on ``domain`` (a refinement study passes refined ones)."""
+        m = self.model
+        if m.get("type", "variational") == "variational":
+            from .vi import VariationalModel
+
+            return VariationalModel(domain, k=m.get("k", 1.0), support=self.support(),
+                                    source=self.source(), solver=m.get("solver", "auto"),
+                                    tol=m.get("tol"))
+        from .bcre import BCREModel
+
+        return BCREModel(domain, k=m.get("k", 1.0), nu=m["nu"], lam=m.get("lam", 0.0),
+                         eps_h=m.get("eps_h", 0.0), eps_m=m.get("eps_m", 0.0),
+                         support=self.support(), source=self.source())
+
+    def event_list(self):
+        from .stepping import Event
+
+        out = []
+        for e in self.events:
+            kw = {k: e[k] for k in ("k", "open", "wall") if k in e}
+            if "source" in e:
+                kw["source"] = None
+            out.append(Event(e["time"], **kw))
+        return out
+
+    def run_kwargs(self, output_prefix: str | None) -> dict:
+        kw: dict[str, Any] = dict(t_end=self.time["t_end"], output=output_prefix)
+        if "dt" in self.time:
+            kw["dt"] = self.time["dt"]
+        if self.events:
+            kw["events"] = self.event_list()
+        return kw
+
+    def output_prefix(self, folder: str | None = None) -> str | None:
+        o = self.output
+        if not o.get("vtk", True):
+            return None
+        return str(Path(folder or o.get("folder", "out")) / o.get("name", self.path.stem))
+
+
+# ------------------------------------------------------------------ validation
+def _type_name(v) -> str:
+    return {bool: "a boolean", str: "a string", list: "a list", dict: "a table"}.get(
+        type(v), "a number" if isinstance(v, _NUM) else type(v).__name__)
+
+
+def _number(v, where, positive=False, nonneg=False):
+    if isinstance(v, bool) or not isinstance(v, _NUM) or not math.isfinite(v):
+        raise CaseError(f"{where}: expected a finite number, got {v!r}")
+    if positive and v <= 0:
+        raise CaseError(f"{where}: expected a number > 0, got {v!r}")
+    if nonneg and v < 0:
+        raise CaseError(f"{where}: expected a number >= 0, got {v!r}")
+    return float(v)
+
+
+def _point(v, where):
+    if not isinstance(v, list) or len(v) != 2:
+        raise CaseError(f"{where}: expected a point [x, y], got {v!r}")
+    return [_number(c, f"{where}[{i}]") for i, c in enumerate(v)]
+
+
+def _boundary(v, where):
+    if isinstance(v, str) or (isinstance(v, list) and all(isinstance(s, str) for s in v)):
+        return v
+    raise CaseError(f"{where}: expected a boundary group name, a list of names, 'all' or "
+                    f"'rest', got {v!r}")
+
+
+def _keys(table, allowed, where, required=()):
+    if not isinstance(table, dict):
+        raise CaseError(f"{where}: expected a table, got {_type_name(table)}")
+    for k in table:
+        if k not in allowed:
+            raise CaseError(f"{where}.{k}: unknown key (expected one of: {', '.join(allowed)})")
+    for k in required:
+        if k not in table:
+            raise CaseError(f"{where}.{k}: missing (required)")
+
+
+_SOURCE_KEYS = {
+    "point": (("type", "center", "rate", "start", "stop"), ("center", "rate")),
+    "disk": (("type", "center", "radius", "rate", "start", "stop"), ("center", "radius", "rate")),
+    "uniform": (("type", "intensity", "start", "stop"), ("intensity",)),
+    "moving": (("type", "path", "speed", "rate", "radius", "start", "stop", "mode"),
+               ("path", "speed", "rate")),
+}
+
+
+def validate(raw: dict, path: Path) -> Case:
+    """Check every key of a parsed case file; return the :class:`Case`."""
+    _keys(raw, ("mesh", "model", "sources", "time", "events", "output"), "case",
+          required=("mesh", "model", "time"))
+    mesh = raw["mesh"]
+    _keys(mesh, ("file", "shape", "radius", "center", "lower", "upper", "h", "open", "wall",
+                 "refine"), "[mesh]")
+    if ("file" in mesh) == ("shape" in mesh):
+        raise CaseError("[mesh]: give exactly one of 'file' (a mesh file) or 'shape' "
+                        "('disk' or 'rectangle')")
+    if "file" in mesh:
+        if not isinstance(mesh["file"], str):
+            raise CaseError(f"[mesh].file: expected a file name, got {mesh['file']!r}")
+        f = Path(mesh["file"])
+        f = f if f.is_absolute() else path.parent / f
+        if not f.is_file():
+            raise CaseError(f"[mesh].file: mesh file not found: {f}")
+        for k in ("radius", "center", "lower", "upper", "h"):
+            if k in mesh:
+                raise CaseError(f"[mesh].{k}: only for built-in shapes, not with 'file'")
+    else:
+        shape = mesh["shape"]
+        if shape not in ("disk", "rectangle"):
+            raise CaseError(f"[mesh].shape: expected 'disk' or 'rectangle', got {shape!r}")
+        if "h" not in mesh:
+            raise CaseError("[mesh].h: missing (required for built-in shapes)")
+        _number(mesh["h"], "[mesh].h", positive=True)
+        if shape == "disk":
+            if "radius" in mesh:
+                _number(mesh["radius"], "[mesh].radius", positive=True)
+            if "center" in mesh:
+                _point(mesh["center"], "[mesh].center")
+        else:
+            for k in ("lower", "upper"):
+                if k not in mesh:
+                    raise CaseError(f"[mesh].{k}: missing (required for a rectangle)")
+                _point(mesh[k], f"[mesh].{k}")
+    for k in ("open", "wall"):
+        if k in mesh:
+            _boundary(mesh[k], f"[mesh].{k}")
+    if "refine" in mesh and (not isinstance(mesh["refine"], int) or isinstance(mesh["refine"], bool)
+                             or mesh["refine"] < 0):
+        raise CaseError(f"[mesh].refine: expected an integer >= 0, got {mesh['refine']!r}")
+
+    model = raw["model"]
+    _keys(model, ("type", "k", "support", "solver", "tol", "nu", "lam", "eps_h", "eps_m"),
+          "[model]")
+    mtype = model.get("type", "variational")
+    if mtype not in ("variational", "bcre"):
+        raise CaseError(f"[model].type: expected 'variational' or 'bcre', got {mtype!r}")
+    if "k" in model:
+        _number(model["k"], "[model].k", positive=True)
+    sup = model.get("support", 0.0)
+    if isinstance(sup, dict):
+        _keys(sup, ("gradient", "offset"), "[model].support")
+        if "gradient" in sup:
+            _point(sup["gradient"], "[model].support.gradient")
+        if "offset" in sup:
+            _number(sup["offset"], "[model].support.offset")
+    else:
+        _number(sup, "[model].support")
+    if mtype == "variational":
+        for k in ("nu", "lam", "eps_h", "eps_m"):
+            if k in model:
+                raise CaseError(f"[model].{k}: only for type = 'bcre'")
+        if "solver" in model and model["solver"] not in ("auto", "ipm", "clarabel", "alg2"):
+            raise CaseError(f"[model].solver: expected one of auto, ipm, clarabel, alg2, got "
+                            f"{model['solver']!r}")
+        if "tol" in model:
+            _number(model["tol"], "[model].tol", positive=True)
+    else:
+        if "nu" not in model:
+            raise CaseError("[model].nu: missing (required for type = 'bcre')")
+        _number(model["nu"], "[model].nu", positive=True)
+        for k in ("lam", "eps_h", "eps_m"):
+            if k in model:
+                _number(model[k], f"[model].{k}", nonneg=True)
+        for k in ("solver", "tol"):
+            if k in model:
+                raise CaseError(f"[model].{k}: only for type = 'variational'")
+
+    sources = raw.get("sources", [])
+    if not isinstance(sources, list):
+        raise CaseError("sources: expected an array of tables ([[sources]])")
+    for i, s in enumerate(sources):
+        where = f"[[sources]][{i}]"
+        if not isinstance(s, dict) or "type" not in s:
+            raise CaseError(f"{where}.type: missing (one of {', '.join(_SOURCE_KEYS)})")
+        if s["type"] not in _SOURCE_KEYS:
+            raise CaseError(f"{where}.type: expected one of {', '.join(_SOURCE_KEYS)}, got "
+                            f"{s['type']!r}")
+        allowed, required = _SOURCE_KEYS[s["type"]]
+        _keys(s, allowed, where, required)
+        for k in ("rate", "intensity", "speed", "start", "radius"):
+            if k in s:
+                _number(s[k], f"{where}.{k}", nonneg=True)
+        if "radius" in s and s["type"] == "disk":
+            _number(s["radius"], f"{where}.radius", positive=True)
+        if "stop" in s:
+            _number(s["stop"], f"{where}.stop", positive=True)
+            if s["stop"] <= s.get("start", 0.0):
+                raise CaseError(f"{where}.stop: must be after start")
+        if "center" in s:
+            _point(s["center"], f"{where}.center")
+        if "path" in s:
+            if not isinstance(s["path"], list) or len(s["path"]) < 2:
+                raise CaseError(f"{where}.path: expected two or more points [[x, y], ...]")
+            for j, p in enumerate(s["path"]):
+                _point(p, f"{where}.path[{j}]")
+        if "mode" in s and s["mode"] not in ("stop", "bounce"):
+            raise CaseError(f"{where}.mode: expected 'stop' or 'bounce', got {s['mode']!r}")
+
+    time = raw["time"]
+    _keys(time, ("t_end", "dt"), "[time]", required=("t_end",))
+    _number(time["t_end"], "[time].t_end", positive=True)
+    if "dt" in time:
+        _number(time["dt"], "[time].dt", positive=True)
+    elif mtype == "variational":
+        raise CaseError("[time].dt: missing (required for the variational model)")
+
+    events = raw.get("events", [])
+    if not isinstance(events, list):
+        raise CaseError("events: expected an array of tables ([[events]])")
+    for i, e in enumerate(events):
+        where = f"[[events]][{i}]"
+        _keys(e, ("time", "k", "open", "wall", "source"), where, required=("time",))
+        _number(e["time"], f"{where}.time", positive=True)
+        if "k" in e:
+            _number(e["k"], f"{where}.k", positive=True)
+        for k in ("open", "wall"):
+            if k in e:
+                _boundary(e[k], f"{where}.{k}")
+        if "source" in e and e["source"] != "off":
+            raise CaseError(f"{where}.source: the only value is 'off' (all sources stop)")
+        if mtype != "variational":
+            raise CaseError(f"{where}: events are supported for the variational model only")
+
+    out = raw.get("output", {})
+    _keys(out, ("folder", "name", "vtk", "png"), "[output]")
+    for k in ("folder", "name"):
+        if k in out and not isinstance(out[k], str):
+            raise CaseError(f"[output].{k}: expected a string, got {out[k]!r}")
+    for k in ("vtk", "png"):
+        if k in out and not isinstance(out[k], bool):
+            raise CaseError(f"[output].{k}: expected true or false, got {out[k]!r}")
+    return Case(path=path, mesh=mesh, model=model, sources=sources, time=time, events=events,
+                output=out, raw=raw)
+
+
+def load_case(path: str | Path) -> Case:
+    """Read and validate a case file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CaseError(f"case file not found: {path}")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise CaseError(f"{path}: not valid TOML: {exc}") from exc
+    try:
+        return validate(raw, path)
+    except CaseError as exc:
+        raise CaseError(f"{path}: {exc}") from None

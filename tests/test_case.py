@@ -1,0 +1,97 @@
+"""Case files: every shipped case runs from the command line; errors name the key."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import femsand as fs
+from femsand.case import CaseError, load_case
+from femsand.cli import main
+from femsand.output import read_pvd
+
+CASES = sorted((Path(__file__).resolve().parents[1] / "examples" / "cases").glob("*.toml"))
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda p: p.stem)
+def test_shipped_case_runs_from_the_cli(case, tmp_path, capsys):
+    assert main(["run", str(case), "--out", str(tmp_path), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    line = [s for s in out.splitlines() if s.startswith("mass balance")][0]
+    assert float(line.rsplit("relative error", 1)[1].strip(" )")) < 1e-8
+    pvd = tmp_path / f"{case.stem}.pvd"
+    c = load_case(case)
+    entries = read_pvd(pvd)
+    assert entries[-1][0] == pytest.approx(c.time["t_end"])
+    hist = np.genfromtxt(tmp_path / f"{case.stem}.csv", delimiter=",", names=True)
+    assert len(hist) == len(entries)
+    parts = [n for n in hist.dtype.names if n.startswith("outflow")]
+    assert np.allclose(sum(hist[n] for n in parts[1:]), hist["outflow"], rtol=1e-10, atol=1e-14)
+
+
+def test_resume_from_cli_continues_the_series(tmp_path, capsys):
+    case = [c for c in CASES if c.stem == "roof"][0]
+    assert main(["run", str(case), "--out", str(tmp_path), "--quiet", "--checkpoint-every", "3"]) == 0
+    first = read_pvd(tmp_path / "roof.pvd")
+    assert main(["run", str(case), "--out", str(tmp_path), "--quiet", "--resume"]) == 0
+    assert [t for t, _ in read_pvd(tmp_path / "roof.pvd")] == [t for t, _ in first]
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "case.toml"
+    p.write_text(text)
+    return p
+
+
+BASE = """
+[mesh]
+shape = "disk"
+h = 0.2
+[model]
+k = 1.0
+[[sources]]
+type = "point"
+center = [0.0, 0.0]
+rate = 1.0
+[time]
+t_end = 0.2
+dt = 0.1
+"""
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("h = 0.2", "h = 0.2\nradus = 1.0"),
+     "[mesh].radus: unknown key (expected one of: file, shape, radius, center, lower, upper, "
+     "h, open, wall, refine)"),
+    (("k = 1.0", "k = -1.0"), "[model].k: expected a number > 0, got -1.0"),
+    (("k = 1.0", 'k = "steep"'), "[model].k: expected a finite number, got 'steep'"),
+    (("rate = 1.0", "rate = -2.0"), "[[sources]][0].rate: expected a number >= 0, got -2.0"),
+    (('type = "point"', 'type = "hose"'),
+     "[[sources]][0].type: expected one of point, disk, uniform, moving, got 'hose'"),
+    (("center = [0.0, 0.0]\n", ""), "[[sources]][0].center: missing (required)"),
+    (("dt = 0.1", "dt = 0"), "[time].dt: expected a number > 0, got 0"),
+    (("dt = 0.1", ""), "[time].dt: missing (required for the variational model)"),
+    (('shape = "disk"', 'shape = "hexagon"'),
+     "[mesh].shape: expected 'disk' or 'rectangle', got 'hexagon'"),
+    (('shape = "disk"\n', 'file = "nowhere.msh"\n'), "[mesh].file: mesh file not found"),
+    (("k = 1.0", "k = 1.0\nnu = 0.1"), "[model].nu: only for type = 'bcre'"),
+    (("[time]", "[tiem]"), "case.tiem: unknown key"),
+])
+def test_case_errors_name_the_key(tmp_path, edit, message):
+    text = BASE.replace(*edit, 1)
+    with pytest.raises(CaseError) as err:
+        load_case(_write(tmp_path, text))
+    assert message in str(err.value)
+    assert str(tmp_path / "case.toml") in str(err.value)
+
+
+def test_unknown_boundary_group_fails_before_output(tmp_path, capsys):
+    p = _write(tmp_path, BASE.replace('h = 0.2', 'h = 0.2\nopen = "spout"'))
+    assert main(["run", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "unknown boundary group(s) ['spout']" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_invalid_toml_is_reported(tmp_path):
+    with pytest.raises(CaseError, match="not valid TOML"):
+        load_case(_write(tmp_path, "[mesh\nfile = 1"))
