@@ -21,6 +21,7 @@ from .errors import BoundaryError, ConvergenceError, FemsandError, InputError, M
 from .sources import (DiskSource, FunctionSource, MovingSource, NoSource, PointSource, Source,
                       SourceSum, TimeWindow, UniformSource)
 from .stepping import Event
+from .refinement import RefinementTable, refinement_study
 from .vi import VariationalModel, VariationalResult
 
 __version__ = "0.1.0"
@@ -29,5 +30,5 @@ __all__ = [
     "Domain", "VariationalModel", "VariationalResult",
     "Source", "PointSource", "DiskSource", "UniformSource", "FunctionSource", "NoSource",
     "SourceSum", "MovingSource", "TimeWindow", "Event", "FemsandError", "InputError", "MeshError", "BoundaryError",
-    "ConvergenceError", "analytic", "diagnostics", "__version__",
+    "ConvergenceError", "refinement_study", "RefinementTable", "analytic", "diagnostics", "__version__",
 ]

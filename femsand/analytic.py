@@ -48,3 +48,31 @@ def closed_container(x, y, t: float, area: float, center=(0.0, 0.0), rate: float
     :math:`dc/dt = Q / |\Omega|` (``c0`` is ``c`` at ``t = 0``)."""
     r = np.hypot(np.asarray(x) - center[0], np.asarray(y) - center[1])
     return c0 + rate * t / area - k * r
+
+
+def distance_to_segments(x, y, a: np.ndarray, b: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """Euclidean distance from points ``(x, y)`` to the nearest of the segments ``a[i]-b[i]``
+    (``a``, ``b`` of shape (S, 2)), vectorised in chunks of points."""
+    pts = np.column_stack((np.ravel(x), np.ravel(y)))
+    d = np.empty(len(pts))
+    ab = b - a
+    L2 = np.maximum((ab ** 2).sum(axis=1), 1e-300)
+    for i in range(0, len(pts), chunk):
+        p = pts[i:i + chunk, None, :]
+        s = np.clip(((p - a) * ab).sum(axis=2) / L2, 0.0, 1.0)
+        q = a + s[..., None] * ab
+        d[i:i + chunk] = np.sqrt(((p - q) ** 2).sum(axis=2)).min(axis=1)
+    return d.reshape(np.shape(x))
+
+
+def open_distance(domain, x, y) -> np.ndarray:
+    """Distance from ``(x, y)`` to the open boundary ``Gamma1`` of a femsand ``Domain``.
+
+    This is the ``d`` of the table solution :func:`table` (walls are not targets, so
+    they hold material up).  It is the Euclidean distance to the open facets, which is
+    the distance inside the domain whenever the nearest open point is visible from
+    ``(x, y)`` (convex domains, and the bundled L-shape and bin).
+    """
+    f = domain.mesh.facets[:, domain.open_facets]
+    p = domain.mesh.p
+    return distance_to_segments(x, y, p[:, f[0]].T, p[:, f[1]].T)

@@ -1,4 +1,4 @@
-"""Command line: ``femsand demo | run CASE.toml | info MESH``."""
+"""Command line: ``femsand demo | run CASE.toml | converge CASE.toml | info MESH``."""
 
 from __future__ import annotations
 
@@ -81,6 +81,25 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _converge(args: argparse.Namespace) -> int:
+    from .case import load_case
+    from .refinement import refinement_study
+
+    case = load_case(args.case)
+    dom = case.domain()
+    case.make_model(dom)                  # check the model before the study starts
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    dt = case.time.get("dt")
+    tab = refinement_study(case.make_model, dom, levels=args.levels, t_end=case.time["t_end"],
+                           dt=dt, dt_refine=args.dt_refine and dt is not None,
+                           progress=not args.quiet)
+    print(tab)
+    stem = out / f"{Path(args.case).stem}_convergence"
+    print(f"wrote {tab.to_csv(stem.with_suffix('.csv'))} and {tab.plot(stem.with_suffix('.png'))}")
+    return 0
+
+
 def _info(args: argparse.Namespace) -> int:
     import femsand as fs
 
@@ -110,6 +129,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from its checkpoint")
     p.set_defaults(func=_run)
+    p = sub.add_parser("converge", help="mesh-refinement study of a case file")
+    p.add_argument("case", help="case file")
+    p.add_argument("--levels", type=int, default=4, help="refinement levels (default 4)")
+    p.add_argument("--dt-refine", action="store_true", help="halve dt with the mesh size")
+    p.add_argument("--out", default="out", help="folder for the CSV table and PNG plot")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_converge)
     p = sub.add_parser("info", help="describe a mesh: nodes, triangles, boundary parts, angles")
     p.add_argument("mesh", help="mesh file (gmsh .msh or any format meshio reads)")
     p.add_argument("--open", default="open", help="open boundary group (default 'open')")
