@@ -329,6 +329,18 @@ def _check_mesh(mesh: MeshTri) -> None:
         raise MeshError("mesh node coordinates contain NaN or inf")
     if t.shape[0] != 3 or t.shape[1] == 0:
         raise MeshError(f"mesh needs 3-node triangles, got connectivity of shape {t.shape}")
+    if t.min() < 0 or t.max() >= p.shape[1]:
+        raise MeshError(f"triangle connectivity refers to node {int(t.max())} but the mesh "
+                        f"has {p.shape[1]} nodes")
+    unused = p.shape[1] - np.unique(t).size
+    if unused:
+        raise MeshError(f"{unused} node(s) belong to no triangle; remove them "
+                        "(skfem: mesh.remove_unused_nodes())")
+    edges = np.sort(np.hstack((t[[0, 1]], t[[1, 2]], t[[2, 0]])), axis=0)
+    _, count = np.unique(edges, axis=1, return_counts=True)
+    if (count > 2).any():
+        raise MeshError(f"{int((count > 2).sum())} edge(s) are shared by more than two "
+                        "triangles (non-manifold mesh)")
     signed, _ = triangle_geometry(p, t)
     scale = max(np.ptp(p[0]), np.ptp(p[1])) ** 2
     bad = np.abs(signed) <= 1e-14 * scale
