@@ -21,6 +21,7 @@ from .errors import BoundaryError, ConvergenceError, FemsandError, InputError, M
 from .sources import (DiskSource, FunctionSource, MovingSource, NoSource, PointSource, Source,
                       SourceSum, TimeWindow, UniformSource)
 from .stepping import Event
+from .plotting import animate, plot_history, plot_profile, plot_surface
 from .refinement import RefinementTable, refinement_study
 from .vi import VariationalModel, VariationalResult
 
@@ -30,5 +31,6 @@ __all__ = [
     "Domain", "VariationalModel", "VariationalResult",
     "Source", "PointSource", "DiskSource", "UniformSource", "FunctionSource", "NoSource",
     "SourceSum", "MovingSource", "TimeWindow", "Event", "FemsandError", "InputError", "MeshError", "BoundaryError",
-    "ConvergenceError", "refinement_study", "RefinementTable", "analytic", "diagnostics", "__version__",
+    "ConvergenceError", "plot_surface", "plot_profile", "plot_history", "animate",
+    "refinement_study", "RefinementTable", "analytic", "diagnostics", "__version__",
 ]

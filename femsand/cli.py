@@ -1,4 +1,4 @@
-"""Command line: ``femsand demo | run CASE.toml | converge CASE.toml | info MESH``."""
+"""Command line: ``femsand demo | run CASE.toml | converge CASE.toml | render RUN.pvd | info MESH``."""
 
 from __future__ import annotations
 
@@ -100,6 +100,15 @@ def _converge(args: argparse.Namespace) -> int:
     return 0
 
 
+def _render(args: argparse.Namespace) -> int:
+    from .plotting import render
+
+    for path in render(args.run, args.png, gif=args.gif, color_by=args.color_by,
+                       time_index=args.time_index, warp=args.warp):
+        print(f"wrote {path}")
+    return 0
+
+
 def _info(args: argparse.Namespace) -> int:
     import femsand as fs
 
@@ -136,6 +145,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="out", help="folder for the CSV table and PNG plot")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_converge)
+    p = sub.add_parser("render", help="draw a run (PVD or VTU) as a PNG and/or a GIF animation")
+    p.add_argument("run", help="a .pvd collection or a .vtu file")
+    p.add_argument("--png", default=None, help="picture of one step (default: the last)")
+    p.add_argument("--gif", default=None, help="animation of every step")
+    p.add_argument("--color-by", default="h", choices=("h", "thickness", "flux", "m", "slope"))
+    p.add_argument("--time-index", type=int, default=-1, help="step drawn in the PNG")
+    p.add_argument("--warp", type=float, default=1.0, help="vertical exaggeration")
+    p.set_defaults(func=_render)
     p = sub.add_parser("info", help="describe a mesh: nodes, triangles, boundary parts, angles")
     p.add_argument("mesh", help="mesh file (gmsh .msh or any format meshio reads)")
     p.add_argument("--open", default="open", help="open boundary group (default 'open')")
@@ -146,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return args.func(args)
-    except (FemsandError, FileNotFoundError) as exc:
+    except (FemsandError, FileNotFoundError, ImportError) as exc:
         print(f"femsand: error: {exc}", file=sys.stderr)
         return 2
 

@@ -23,3 +23,16 @@ def test_demo_runs_and_balances(tmp_path, capsys):
     apex = [s for s in out.splitlines() if s.startswith("apex height")][0]
     assert abs(float(apex.split("relative difference")[1].split(")")[0])) < 0.05
     assert len(list((tmp_path / "cone").glob("step_*.vtu"))) == 4
+
+
+def test_render_writes_png_and_gif(tmp_path, capsys):
+    from PIL import Image
+
+    assert main(["demo", "--out", str(tmp_path), "--steps", "2", "--quiet"]) == 0
+    pvd = tmp_path / "cone.pvd"
+    assert main(["render", str(pvd), "--png", str(tmp_path / "c.png"), "--gif",
+                 str(tmp_path / "c.gif"), "--color-by", "flux"]) == 0
+    img = np.asarray(Image.open(tmp_path / "c.png").convert("L"), dtype=float)
+    assert img.std() > 5
+    assert Image.open(tmp_path / "c.gif").n_frames == 3
+    assert main(["render", str(tmp_path / "missing.pvd"), "--png", str(tmp_path / "x.png")]) == 2
