@@ -22,7 +22,10 @@ import femsand as fs  # noqa: E402
 from femsand.cli import bundled_mesh  # noqa: E402
 
 
-def main(out: str = "out", h: float | None = None, steps: int = 10) -> fs.VariationalResult:
+def main(out: str = "out", h: float | None = None, steps: int = 10,
+         small: bool = False) -> fs.VariationalResult:
+    if small:
+        h, steps = 0.15, 3
     dom = fs.Domain.from_file(bundled_mesh("disk")) if h is None else fs.Domain.disk(1.0, h=h)
     Q, k = 1.0, 1.0
     t_end = fs.analytic.cone_arrival_time(0.9, Q, k)

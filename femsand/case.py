@@ -75,10 +75,10 @@ class Case:
             dom = Domain.from_file(f, open=m.get("open", "open"), wall=m.get("wall", "wall"))
         elif m["shape"] == "disk":
             dom = Domain.disk(m.get("radius", 1.0), h=m["h"], center=tuple(m.get("center", (0, 0))),
-                              open=m.get("open", "all"), wall=m.get("wall"))
+                              open=m.get("open"), wall=m.get("wall"))
         else:
             dom = Domain.rectangle(tuple(m["lower"]), tuple(m["upper"]), h=m["h"],
-                                   open=m.get("open", "all"), wall=m.get("wall"))
+                                   open=m.get("open"), wall=m.get("wall"))
         n = m.get("refine", 0) if refine is None else refine
         return dom.refined(n) if n else dom
 

@@ -162,8 +162,9 @@ class Domain:
 
     @classmethod
     def disk(cls, radius: float = 1.0, h: float = 0.05, center: tuple[float, float] = (0.0, 0.0),
-             open: BoundarySpec = "all", wall: BoundarySpec = None) -> "Domain":
-        """Unstructured mesh of a disk (generated with gmsh), whole boundary open by default.
+             open: BoundarySpec = None, wall: BoundarySpec = None) -> "Domain":
+        """Unstructured mesh of a disk (generated with gmsh), whole boundary open unless
+        ``open`` or ``wall`` says otherwise.
 
         The boundary group is named ``"circle"``.
         """
@@ -175,8 +176,9 @@ class Domain:
 
     @classmethod
     def rectangle(cls, lower: tuple[float, float] = (0.0, 0.0), upper: tuple[float, float] = (1.0, 1.0),
-                  h: float = 0.05, open: BoundarySpec = "all", wall: BoundarySpec = None) -> "Domain":
-        """Unstructured mesh of the rectangle ``lower``-``upper`` (generated with gmsh).
+                  h: float = 0.05, open: BoundarySpec = None, wall: BoundarySpec = None) -> "Domain":
+        """Unstructured mesh of the rectangle ``lower``-``upper`` (generated with gmsh);
+        whole boundary open unless ``open`` or ``wall`` says otherwise.
 
         The four sides are the boundary groups ``"left"``, ``"right"``, ``"bottom"``
         and ``"top"``, so e.g. ``open="top"`` gives a bin with three walls.
