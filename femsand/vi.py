@@ -331,8 +331,8 @@ class VariationalModel:
         writer = None
         if output:
             writer = SeriesWriter(output, S.mesh.p, S.mesh.t, entries=entries)
-            if resume is None:
-                writer.write(0.0, *self.fields(st.h, st.flux, st.m))
+            if len(writer.entries) < st.n + 1:   # fresh run, or cut between step and write
+                writer.write(times[st.n], *self.fields(st.h, st.flux, st.m))
         self._configure(*self._initial)
         pending = list(configs)
         bar = Progress(times[-1], progress, desc="variational")
@@ -354,7 +354,7 @@ class VariationalModel:
                         f"step {n + 1} (t = {t:.6g} -> {t + tau:.6g}, dt = {tau:.3g}): {exc}",
                         residual=exc.residual, iterations=exc.iterations) from exc
                 st.secs[n] = _time.perf_counter() - t0
-                warm = {k_: v for k_, v in sol.state.items()}
+                warm = dict(sol.state)
                 st.advance(self, h, lam, out, sol, times, n)
                 if writer:
                     writer.write(times[n + 1], *self.fields(st.h, st.flux, st.m))
@@ -454,10 +454,10 @@ class _RunState:
                "iters", "solves", "secs")
 
     def advance(self, model: "VariationalModel", h, lam, out, sol, times, n) -> None:
+        """Record step ``n -> n + 1``; the state moves to ``n + 1`` only at the end, so
+        an interruption inside leaves the last complete state for the checkpoint."""
         S, tau = model.space, times[n + 1] - times[n]
-        self.h, self.n = h, n + 1
-        self.flux = -lam / tau
-        self.m = np.hypot(self.flux[:, 0], self.flux[:, 1]) / model.k
+        flux = -lam / tau
         self.iters[n], self.solves[n] = sol.iterations, sol.linear_solves
         self.inflow[n + 1] = self.inflow[n] + tau * model.load(times[n], times[n + 1]).sum()
         self.outflow[n + 1] = self.outflow[n] + out.sum()
@@ -467,6 +467,8 @@ class _RunState:
         self.vol[n + 1] = diagnostics.volume(S, h - model.h0)
         self.slope[n + 1] = diagnostics.max_slope_ratio(S, h, model.k)
         self.thick[n + 1] = float(np.min(h - model.h0))
+        self.h, self.flux, self.m = h, flux, np.hypot(flux[:, 0], flux[:, 1]) / model.k
+        self.n = n + 1
 
     def balance(self, n: int) -> float:
         return float(diagnostics.balance_error(self.vol[n], self.inflow[n], self.outflow[n]))
@@ -488,9 +490,10 @@ class _RunState:
         for k, v in (warm or {}).items():
             if isinstance(v, np.ndarray):
                 data[f"warm:{k}"] = v
-        if writer is not None:
-            data["pvd_times"] = np.array([e[0] for e in writer.entries])
-            data["pvd_files"] = np.array([e[1] for e in writer.entries], dtype=str)
+        if writer is not None:           # the frames of time levels 0 .. n only
+            entries = writer.entries[:self.n + 1]
+            data["pvd_times"] = np.array([e[0] for e in entries])
+            data["pvd_files"] = np.array([e[1] for e in entries], dtype=str)
         save_checkpoint(path, data)
 
     @classmethod
