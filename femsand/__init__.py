@@ -5,6 +5,9 @@ Two models on unstructured triangle meshes:
 * :class:`VariationalModel` -- the critical-slope model of pile growth as an
   evolutionary variational inequality (Prigozhin), solved as one cone-constrained
   projection per implicit step; the multiplier is the surface flux.
+* :class:`BCREModel` -- the modified BCRE model (height ``h`` and rolling layer ``m``,
+  parameters nu, lam, eps_h, eps_m), stabilised P1, implicit adaptive Newton steps;
+  it tends to the variational model as nu -> 0.
 
 Typical use::
 
@@ -16,6 +19,7 @@ Typical use::
 """
 
 from . import analytic, diagnostics
+from .bcre import BCREModel, BCREResult
 from .domain import Domain
 from .errors import BoundaryError, ConvergenceError, FemsandError, InputError, MeshError
 from .sources import (DiskSource, FunctionSource, MovingSource, NoSource, PointSource, Source,
@@ -28,7 +32,7 @@ from .vi import VariationalModel, VariationalResult
 __version__ = "0.1.0"
 
 __all__ = [
-    "Domain", "VariationalModel", "VariationalResult",
+    "Domain", "VariationalModel", "VariationalResult", "BCREModel", "BCREResult",
     "Source", "PointSource", "DiskSource", "UniformSource", "FunctionSource", "NoSource",
     "SourceSum", "MovingSource", "TimeWindow", "Event", "FemsandError", "InputError", "MeshError", "BoundaryError",
     "ConvergenceError", "plot_surface", "plot_profile", "plot_history", "animate",

@@ -6,9 +6,12 @@ import numpy as np
 from skfem import MeshTri
 
 
-def _generate(build, h: float) -> MeshTri:
-    """Run gmsh on the geometry made by ``build()`` and return a MeshTri with the
-    named boundary groups that ``build`` returned as ``{name: [curve tags]}``."""
+def _generate(build, h: float | None) -> MeshTri:
+    """Run gmsh on the geometry made by ``build(gmsh)`` and return a MeshTri with the
+    named boundary groups that ``build`` returned as ``{name: [curve tags]}``.
+
+    ``h`` sets a uniform size; with ``h=None`` the sizes are whatever ``build`` set up
+    (e.g. a background size field)."""
     import gmsh
 
     owner = not gmsh.isInitialized()
@@ -19,8 +22,9 @@ def _generate(build, h: float) -> MeshTri:
         gmsh.model.add("femsand")
         curves = build(gmsh)
         gmsh.model.occ.synchronize()
-        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
-        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.5 * h)
+        if h is not None:
+            gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+            gmsh.option.setNumber("Mesh.MeshSizeMin", 0.5 * h)
         gmsh.option.setNumber("Mesh.Algorithm", 6)
         gmsh.model.mesh.generate(2)
         tags, coords, _ = gmsh.model.mesh.getNodes()
@@ -86,3 +90,43 @@ def rectangle_mesh(lower, upper, h: float) -> MeshTri:
         occ.addPlaneSurface([occ.addCurveLoop(c)])
         return {"bottom": [c[0]], "right": [c[1]], "top": [c[2]], "left": [c[3]]}
     return _generate(build, h)
+
+
+def quarter_disk_mesh(radius: float, h: float, h_center: float, r_center: float,
+                      r_pile: float, h_outer: float) -> MeshTri:
+    """Graded mesh of the quarter disc ``x, y >= 0, r <= radius``: groups ``"open"``
+    (the arc) and ``"wall"`` (the two straight edges); sizes as in
+    :func:`femsand.bcre.quarter_disk`."""
+    def build(gmsh):
+        occ = gmsh.model.occ
+        o, a, b = occ.addPoint(0, 0, 0), occ.addPoint(radius, 0, 0), occ.addPoint(0, radius, 0)
+        bottom, arc, left = occ.addLine(o, a), occ.addCircleArc(a, o, b), occ.addLine(b, o)
+        occ.addPlaneSurface([occ.addCurveLoop([bottom, arc, left])])
+        occ.synchronize()
+        fld = gmsh.model.mesh.field
+        dist = fld.add("Distance")
+        fld.setNumbers(dist, "PointsList", [o])
+        inner = fld.add("Threshold")
+        fld.setNumber(inner, "InField", dist)
+        fld.setNumber(inner, "SizeMin", h_center)
+        fld.setNumber(inner, "SizeMax", h)
+        fld.setNumber(inner, "DistMin", r_center)
+        fld.setNumber(inner, "DistMax", r_center + 4.0 * max(h - h_center, 0.0) + 1e-9)
+        outer = fld.add("Threshold")
+        fld.setNumber(outer, "InField", dist)
+        fld.setNumber(outer, "SizeMin", h)
+        fld.setNumber(outer, "SizeMax", h_outer)
+        fld.setNumber(outer, "DistMin", min(r_pile, radius))
+        fld.setNumber(outer, "DistMax", radius + 1e-9)
+        both = fld.add("Min")
+        fld.setNumbers(both, "FieldsList", [inner, outer] if h_outer >= h else [inner])
+        fld.setAsBackgroundMesh(both)
+        for opt in ("Mesh.MeshSizeFromPoints", "Mesh.MeshSizeFromCurvature",
+                    "Mesh.MeshSizeExtendFromBoundary"):
+            gmsh.option.setNumber(opt, 0)
+        return {"open": [arc], "wall": [bottom, left]}
+
+    mesh = _generate(build, None)
+    p = mesh.p.copy()
+    p[np.abs(p) < 1e-14 * radius] = 0.0           # exact symmetry planes
+    return MeshTri(p, mesh.t, _boundaries=dict(mesh.boundaries))

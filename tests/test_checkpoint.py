@@ -91,3 +91,32 @@ def test_solver_failure_names_step_and_time_and_keeps_last_state(tmp_path):
         model.run(t_end=0.3, dt=0.1, checkpoint=str(ck))
     assert e.value.residual > 0
     assert ck.is_file()
+
+
+@pytest.mark.parametrize("dt", [None, 0.02], ids=["adaptive", "fixed"])
+def test_bcre_interrupt_and_resume_matches_uninterrupted_run(tmp_path, dt):
+    dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.1, wall=["left", "bottom"])
+    model = fs.BCREModel(dom, k=1.0, nu=0.2, lam=0.02,
+                         source=fs.DiskSource((0.0, 0.0), 0.15, 0.5))
+    kw = dict(t_end=0.3, dt=dt, save_at=[0.15])
+    ref = model.run(**kw)
+
+    def stop(t, *a):
+        if t > 0.17:
+            raise KeyboardInterrupt
+
+    ck = tmp_path / "b.npz"
+    with pytest.raises(KeyboardInterrupt):
+        model.run(**kw, checkpoint=str(ck), checkpoint_every=4, callback=stop,
+                  output=str(tmp_path / "b"))
+    res = model.run(**kw, checkpoint=str(ck), resume=str(ck), output=str(tmp_path / "b"))
+    np.testing.assert_allclose(res.times, ref.times, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(res.h, ref.h, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.m, ref.m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.volume, ref.volume, rtol=0, atol=1e-12)
+    assert res.accepted == ref.accepted and res.rejected == ref.rejected
+    assert len(res.snapshots) == 1 and res.snapshots[0][0] == pytest.approx(0.15)
+    entries = read_pvd(tmp_path / "b.pvd")
+    np.testing.assert_allclose([t for t, _ in entries], ref.times)
+    hist = np.genfromtxt(tmp_path / "b.csv", delimiter=",", names=True)
+    np.testing.assert_allclose(hist["time"], ref.times)

@@ -38,4 +38,5 @@ def test_example_writes_vtk_and_pictures(name, tmp_path):
 
 
 def test_every_example_is_tested():
-    assert sorted(NAMES) == sorted(p.stem for p in EXAMPLES.glob("*.py"))
+    # bcre_fig3 writes two series (one per nu) and is run by tests/test_bcre.py
+    assert sorted(NAMES + ["bcre_fig3"]) == sorted(p.stem for p in EXAMPLES.glob("*.py"))

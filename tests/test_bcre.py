@@ -1,0 +1,244 @@
+"""The modified BCRE model: axisymmetric reference, the nu -> 0 limit (the exact cone of the
+variational model), conservation, positivity, slope bound, quasistationary limit, errors.
+
+The growth runs use the quarter disc (walls on x = 0 and y = 0, open arc), which for a
+source at the origin is exactly the full axisymmetric problem at a quarter of the cost.
+"""
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import femsand as fs
+from femsand.bcre import (BCREModel, quarter_disk, radial_l2_error, radial_profile,
+                          tail_length)
+from femsand.errors import ConvergenceError, InputError
+
+DATA = Path(__file__).resolve().parent / "data" / "bcre_radial_reference.npz"
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+T_END = math.pi / 3                 # the exact cone then has height H = 1 (Q = k = 1)
+MESH_H = 0.045                      # pile-region mesh size of the growth runs
+_RUNS: dict = {}
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return np.load(DATA)
+
+
+@pytest.fixture(scope="module")
+def growth_domain():
+    return quarter_disk(1.5, MESH_H, h_center=MESH_H / 4, r_center=0.06, r_pile=1.35,
+                        h_outer=3 * MESH_H)
+
+
+def growth(domain, nu):
+    """Pile under a disc source (Q = 1, a = 0.05), lam = 0.1 nu, up to t = pi/3 (cached)."""
+    if nu not in _RUNS:
+        model = BCREModel(domain, k=1.0, nu=nu, lam=0.1 * nu,
+                          source=fs.DiskSource((0.0, 0.0), radius=0.05, rate=1.0))
+        _RUNS[nu] = model.run(t_end=T_END)
+    return _RUNS[nu]
+
+
+def cone_distance(domain, h):
+    r = np.linspace(0.0, 2.0, 4001)
+    return radial_l2_error(domain, h, r, fs.analytic.cone(r, 0 * r, T_END))
+
+
+def profile_tail(domain, h):
+    r = np.linspace(0.0, 1.45, 1451)
+    return tail_length(r, radial_profile(domain, h, r))[0]
+
+
+# ---------------------------------------------------------------------------- accuracy
+@pytest.mark.parametrize("nu", [0.2, 0.01])
+def test_profile_matches_axisymmetric_reference(growth_domain, reference, nu):
+    res = growth(growth_domain, nu)
+    err = radial_l2_error(growth_domain, res.h, reference[f"r_nu{nu}"], reference[f"h_nu{nu}"])
+    assert err < 0.02, f"relative L2 distance to the reference {err:.4f}"
+    # the apex and the rolling layer at mid-flank agree too (m carries the O(h)
+    # streamwise diffusion of the upwinding: about -6 % at this mesh size)
+    r = np.array([0.3, 0.6])
+    prof_m = radial_profile(growth_domain, res.m, r)
+    ref_m = np.interp(r, reference[f"r_nu{nu}"], reference[f"m_nu{nu}"])
+    np.testing.assert_allclose(prof_m, ref_m, rtol=0.12)
+    assert res.h.max() == pytest.approx(reference[f"h_nu{nu}"][0], abs=0.02)
+    # the adaptive integrator stays far below the paper's 1e5 steps
+    assert res.accepted <= 300
+
+
+def test_small_nu_tends_to_the_variational_cone(growth_domain):
+    nus = (0.2, 0.05, 0.01)
+    dist = [cone_distance(growth_domain, growth(growth_domain, nu).h) for nu in nus]
+    tails = [profile_tail(growth_domain, growth(growth_domain, nu).h) for nu in nus]
+    assert dist[0] > dist[1] > dist[2], dist
+    assert dist[2] < 0.02, dist
+    assert dist[0] > 0.1            # nu = 0.2 is visibly not a cone (reference: 0.126)
+    assert tails[0] > tails[1] > tails[2], tails
+    assert tails[0] > 0.15 and tails[2] < 0.08, tails
+
+
+# ---------------------------------------------------------------------------- invariants
+@pytest.mark.parametrize("nu", [0.2, 0.05, 0.01])
+def test_balance_positivity_and_slope_bound_every_step(growth_domain, nu):
+    res = growth(growth_domain, nu)
+    assert res.balance_error.max() < 1e-8
+    np.testing.assert_allclose(res.inflow, res.times / 4, rtol=1e-12)   # a quarter of Q = 1
+    assert res.min_m.min() >= -1e-12
+    assert np.isfinite(res.h).all() and np.isfinite(res.m).all()
+    assert res.max_slope_ratio.max() <= 1.0 + 1e-3
+    assert np.all(np.abs(res.outflow) < 1e-12)      # the pile never reaches the open arc
+    assert res.newton_iterations.shape == res.step_sizes.shape == (res.accepted,)
+    assert np.all(res.linear_solves >= res.newton_iterations)
+
+
+def test_outflow_walls_support_and_diffusion_balance():
+    # a bin open on the right only, sloped support, both diffusions: material leaves
+    dom = fs.Domain.rectangle((0.0, 0.0), (1.0, 0.5), h=0.07, open="right")
+    model = BCREModel(dom, k=1.0, nu=0.1, lam=0.01, eps_h=1e-3, eps_m=2e-3,
+                      support=lambda x, y: 0.3 * (1.0 - x),
+                      source=fs.DiskSource((0.6, 0.25), 0.1, 1.0))
+    res = model.run(t_end=0.6)
+    assert res.outflow[-1] > 0.05 * res.inflow[-1]
+    assert res.balance_error.max() < 1e-8
+    assert res.min_m.min() >= -1e-12
+    assert res.max_slope_ratio.max() <= 1.0 + 1e-3
+    assert np.isfinite(res.h).all() and res.h.max() > res.h0.max()
+
+
+def test_fixed_steps_land_on_the_grid_and_conserve():
+    dom = quarter_disk(1.0, 0.1, h_center=0.03, r_center=0.06)
+    model = BCREModel(dom, nu=0.05, lam=0.005, source=fs.DiskSource((0, 0), 0.05, 1.0))
+    res = model.run(t_end=0.1, dt=0.02)
+    # every grid time is reached exactly; a step whose Newton iteration fails (here the
+    # first one, from m = 0) is split, and the substeps are recorded
+    grid = np.array([0, 0.02, 0.04, 0.06, 0.08, 0.1])
+    assert np.isin(grid, res.times).all() and res.times[-1] == 0.1
+    assert res.step_sizes.max() <= 0.02 * (1 + 1e-12)
+    assert np.isnan(res.error_estimates).all()
+    assert res.balance_error.max() < 1e-8
+    assert res.volume[-1] + 0.005 * res.rolling_volume[-1] == pytest.approx(0.1 / 4, rel=1e-9)
+
+
+# ---------------------------------------------------------------------------- lam = 0
+def test_quasistationary_model_is_the_small_lambda_limit():
+    dom = quarter_disk(1.0, 0.07, h_center=0.02, r_center=0.06)
+    src = fs.DiskSource((0.0, 0.0), 0.05, 1.0)
+    runs = {lam: BCREModel(dom, nu=0.05, lam=lam, source=src).run(t_end=0.2)
+            for lam in (0.0, 1e-4, 1e-2)}
+    q, small, large = runs[0.0], runs[1e-4], runs[1e-2]
+    assert q.rolling_volume[-1] > 0 and q.min_m.min() >= -1e-12
+    assert q.balance_error.max() < 1e-8 and small.balance_error.max() < 1e-8
+    from femsand.fem import p1_space
+    M = p1_space(dom.mesh).M
+
+    def dist(a, b):
+        e = a - b
+        return math.sqrt(e @ M @ e / (b @ M @ b))
+
+    assert dist(small.h, q.h) < 1e-3            # measured 1.3e-4
+    assert dist(small.m, q.m) < 1e-3            # measured 1.3e-5
+    assert dist(large.h, q.h) > dist(small.h, q.h)      # and lam = 1e-2 is farther away
+
+
+# ---------------------------------------------------------------------------- numerics
+def test_jacobian_matches_finite_differences():
+    dom = quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)
+    model = BCREModel(dom, nu=0.1, lam=0.01, eps_h=0.01, eps_m=0.02,
+                      source=fs.DiskSource((0, 0), 0.2, 1.0))
+    D = model.disc
+    rng = np.random.default_rng(1)
+    x, y = dom.mesh.p
+    r = np.hypot(x, y)
+    h = np.maximum(0.0, 0.8 - 0.9 * r) + 0.02 * rng.standard_normal(D.N)
+    h[D.fixed] = 0.3 * rng.random(D.fixed.size)          # steep near the arc: outflow
+    m = np.abs(rng.standard_normal(D.N))
+    F, dt = model.load(0.1), 0.01
+    hn, mn = 0.9 * h, 0.5 * m
+    J = D.jacobian(dt, D.evaluate(h, m)).toarray()
+    x0, e = np.concatenate((h, m)), 1e-7
+    Jfd = np.empty_like(J)
+    for j in range(x0.size):
+        cols = []
+        for sgn in (1, -1):
+            xs = x0.copy()
+            xs[j] += sgn * e
+            ev = D.evaluate(xs[:D.N], xs[D.N:], jacobian=False)
+            cols.append(D.residual(xs[:D.N], xs[D.N:], hn, mn, dt, F, ev)[0])
+        Jfd[:, j] = (cols[0] - cols[1]) / (2 * e)
+    assert np.abs(J - Jfd).max() < 1e-7 * np.abs(J).max()
+
+
+def test_newton_failure_raises_convergence_error():
+    dom = quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)
+    model = BCREModel(dom, nu=0.01, lam=0.001, source=fs.DiskSource((0, 0), 0.05, 1.0),
+                      max_newton=1, newton_tol=1e-300)
+    with pytest.raises(ConvergenceError, match=r"from t = 0 .*dt = .*residual") as err:
+        model.run(t_end=1.0)
+    assert err.value.iterations == 1
+
+
+def test_vtk_series_has_the_fields(tmp_path):
+    import meshio
+
+    from femsand.output import read_pvd
+    dom = quarter_disk(1.0, 0.15, h_center=0.05, r_center=0.06)
+    res = BCREModel(dom, nu=0.1, lam=0.01, source=fs.DiskSource((0, 0), 0.05, 1.0)).run(
+        t_end=0.05, dt=0.025, output=str(tmp_path / "bcre"))
+    steps = read_pvd(res.output)
+    assert [t for t, _ in steps] == pytest.approx(list(res.times))
+    assert {0.0, 0.025, 0.05} <= set(np.round(res.times, 12))
+    last = meshio.read(steps[-1][1])
+    for name in ("h", "thickness", "m"):
+        assert name in last.point_data
+    assert "slope" in last.cell_data
+    np.testing.assert_allclose(last.point_data["m"], res.m)
+
+
+# ---------------------------------------------------------------------------- inputs
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(nu=0.0), "nu must be > 0"),
+    (dict(nu=-0.1), "nu must be > 0"),
+    (dict(nu=np.nan), "nu must be finite"),
+    (dict(lam=-1e-3), "lam must be >= 0"),
+    (dict(lam=np.inf), "lam must be finite"),
+    (dict(eps_h=-1.0), "eps_h must be >= 0"),
+    (dict(eps_m=-1.0), "eps_m must be >= 0"),
+    (dict(eps_m=np.nan), "eps_m must be finite"),
+    (dict(k=0.0), "k .* must be > 0"),
+    (dict(k=-1.0), "k .* must be > 0"),
+    (dict(k=np.nan), "k .* must be finite"),
+    (dict(nu="0.1"), "nu must be a real number"),
+    (dict(support=np.nan), "support has .* NaN"),
+    (dict(support=lambda x, y: 2.0 * x), "steeper than k"),
+    (dict(source=fs.PointSource((5.0, 0.0), 1.0)), "outside the domain"),
+])
+def test_bad_parameters_raise_clear_errors(coarse_disk, kwargs, match):
+    with pytest.raises(InputError, match=match):
+        BCREModel(coarse_disk, **{"source": fs.PointSource((0, 0), 1.0), **kwargs}).run(
+            t_end=0.01)
+
+
+@pytest.mark.parametrize("t_end, dt", [(0.0, None), (np.nan, None), (1.0, -0.1), (1.0, 0.0)])
+def test_bad_times_raise(coarse_disk, t_end, dt):
+    with pytest.raises(InputError, match="must be a positive finite number"):
+        BCREModel(coarse_disk, source=1.0).run(t_end=t_end, dt=dt)
+
+
+# ---------------------------------------------------------------------------- example
+def test_fig3_example_writes_a_picture_and_vtk(tmp_path):
+    pytest.importorskip("matplotlib")
+    from PIL import Image
+
+    spec = importlib.util.spec_from_file_location("bcre_fig3", EXAMPLES / "bcre_fig3.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    runs = mod.main(out=str(tmp_path), small=True)
+    png = np.asarray(Image.open(tmp_path / "bcre_fig3.png").convert("L"), dtype=float)
+    assert png.shape[0] > 300 and png.std() > 10                  # not blank
+    assert (tmp_path / "bcre_nu0p2.pvd").is_file() and (tmp_path / "bcre_nu0p01.pvd").is_file()
+    assert all(len(r.snapshots) == 4 for r in runs.values())
