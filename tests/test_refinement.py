@@ -75,3 +75,18 @@ def test_converge_cli(tmp_path, capsys):
     assert main(["converge", str(case), "--levels", "3", "--out", str(tmp_path), "--quiet"]) == 0
     assert "fitted orders" in capsys.readouterr().out
     assert (tmp_path / "c_convergence.csv").is_file() and (tmp_path / "c_convergence.png").is_file()
+
+
+def test_bcre_self_convergence_at_fixed_nu():
+    # upwinded transport and the upwind exchange are first order in h, so the error
+    # against the finest level should fall at least linearly (finest-level references
+    # overestimate the order a little: 1.4 measured with levels=3 here)
+    dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.2, wall=["left", "bottom"])
+    tab = refinement_study(
+        lambda d: fs.BCREModel(d, k=1.0, nu=0.2, lam=0.02, source=fs.DiskSource((0, 0), 0.15, 0.5)),
+        dom, levels=3, t_end=0.3, dt=0.01)
+    e = tab.errors["L2"]
+    assert e[0] > e[1] > 0
+    assert 0.8 < tab.orders("L2")[0] < 2.5, tab.orders("L2")
+    for r in tab.results:
+        assert r.balance_error.max() < 1e-8 and r.min_m.min() >= -1e-12
