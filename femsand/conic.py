@@ -16,8 +16,11 @@ shape (T, 2) with ``M x - b + G_x^T (A lam_x) + G_y^T (A lam_y) = 0``, ``A = dia
   so each Newton step solves one N x N SPD system ``M + G^T A W^-2 A G``; it factorises with
   CHOLMOD (scikit-sparse) when importable and with SciPy otherwise.
 
-Accuracy note: the error in ``x`` behaves like the square root of the duality gap, so a
-relative accuracy of 1e-6 in ``x`` needs ``tol`` of about 1e-10 (the default).
+Accuracy note: the error in ``x`` behaves like the square root of the duality gap.  With the
+defaults (``tol=1e-10``) the IPM drives its relative gap to 1e-11 and was measured within
+1e-6 (max-norm, relative to max|x|) of tight references; Clarabel at ``tol=1e-10`` was
+measured 1e-6 to 1e-5 off on the same problems (use ``tol=1e-12`` for a reference; it may
+end ``AlmostSolved``, which only warns).
 """
 
 from __future__ import annotations
@@ -88,7 +91,8 @@ def solve_clarabel(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: 
         The step data (free degrees of freedom only).
     tol : float, optional
         Used for Clarabel's ``tol_gap_abs``, ``tol_gap_rel`` and ``tol_feas``.  The error in
-        ``x`` behaves like ``sqrt(tol)``: 1e-10 gives about 1e-6 relative.
+        ``x`` behaves like ``sqrt(tol)``: 1e-10 gave 1e-6 to 1e-5 relative on the test
+        problems, 1e-12 about 1e-7.
     max_iter : int, optional
         Maximum number of interior-point iterations.
     warm : ignored
@@ -189,34 +193,36 @@ def cholmod_available() -> bool:
 
 
 def _local_structure(problem: ProjectionProblem):
-    """Padded per-triangle node lists and gradient coefficients, shapes (T, m)."""
+    """Padded per-triangle node lists and gradient coefficients, arrays of shape (T, m).
+
+    ``m`` is the largest number of free nodes of a triangle (3 for P1; fewer where Dirichlet
+    nodes were eliminated, the missing slots padded with zero coefficients).
+    """
     T, n = problem.ntri, problem.n
-    Gx = sp.csr_matrix(problem.Gx)
-    Gy = sp.csr_matrix(problem.Gy)
-    # union pattern of Gx and Gy per row; values of both on it
-    P = (abs(Gx) + abs(Gy)).tocsr()
-    P.sum_duplicates()
-    P.sort_indices()
-    cnt = np.diff(P.indptr)
+    Gx = sp.coo_matrix(problem.Gx)
+    Gy = sp.coo_matrix(problem.Gy)
+    row = np.concatenate((Gx.row, Gy.row)).astype(np.int64)
+    col = np.concatenate((Gx.col, Gy.col)).astype(np.int64)
+    ux, uy = np.concatenate((Gx.data, np.zeros(Gy.nnz))), np.concatenate((np.zeros(Gx.nnz),
+                                                                           Gy.data))
+    keys, inv = np.unique(row * n + col, return_inverse=True)
+    urow, ucol = keys // n, keys % n
+    vx = np.bincount(inv, weights=ux, minlength=keys.size)
+    vy = np.bincount(inv, weights=uy, minlength=keys.size)
+    cnt = np.bincount(urow, minlength=T)
     m = max(int(cnt.max(initial=0)), 1)
+    start = np.zeros(T + 1, dtype=np.int64)
+    np.cumsum(cnt, out=start[1:])
+    slot = np.arange(keys.size) - start[urow]
     cols = np.zeros((T, m), dtype=np.int64)
     gx = np.zeros((T, m))
     gy = np.zeros((T, m))
-    rows = np.repeat(np.arange(T), cnt)
-    slot = np.arange(P.nnz) - np.repeat(P.indptr[:-1], cnt)
-    cols[rows, slot] = P.indices
-    # pad with the first node of the row (zero coefficient) or node 0 for empty rows
-    first = np.where(cnt > 0, cols[:, 0], 0)
-    pad = slot_mask = np.arange(m)[None, :] >= cnt[:, None]
-    cols[pad] = np.broadcast_to(first[:, None], (T, m))[pad]
-    del slot_mask
-    Gxs = Gx.copy()
-    Gxs.sum_duplicates()
-    Gys = Gy.copy()
-    Gys.sum_duplicates()
-    # values looked up on the union pattern
-    gx[rows, slot] = np.asarray(Gxs[rows, P.indices]).ravel() if P.nnz else 0.0
-    gy[rows, slot] = np.asarray(Gys[rows, P.indices]).ravel() if P.nnz else 0.0
+    cols[urow, slot] = ucol
+    gx[urow, slot] = vx
+    gy[urow, slot] = vy
+    # padded slots point at the row's first node (coefficient 0), node 0 for empty rows
+    pad = np.arange(m)[None, :] >= cnt[:, None]
+    cols[pad] = np.broadcast_to(cols[:, :1], (T, m))[pad]
     return cols, gx, gy
 
 
@@ -232,20 +238,23 @@ class _HAssembler:
         cols, gx, gy = _local_structure(problem)
         m = cols.shape[1]
         M = sp.coo_matrix(problem.M)
-        # local contributions: triangle t, local (p, q)
-        r = np.repeat(cols, m, axis=1).ravel()          # cols[t, p]
-        c = np.tile(cols, (1, m)).ravel()               # cols[t, q]
-        tt = np.repeat(np.arange(T), m * m)
-        gxp = np.repeat(gx, m, axis=1).ravel()
-        gxq = np.tile(gx, (1, m)).ravel()
-        gyp = np.repeat(gy, m, axis=1).ravel()
-        gyq = np.tile(gy, (1, m)).ravel()
-        vxx = gxp * gxq
-        vxy = gxp * gyq + gyp * gxq
-        vyy = gyp * gyq
+        # local contributions of triangle t for local pairs (p, q): all m*m pairs for the
+        # full pattern, the m(m+1)/2 pairs p >= q (mapped to row >= col) for the lower one;
+        # arrays of shape (T, npairs), raveled triangle-major
+        pairs = [(p, q) for p in range(m) for q in (range(p + 1) if lower else range(m))]
+        P = np.array([p for p, _ in pairs])
+        Q = np.array([q for _, q in pairs])
+        cp, cq = cols[:, P], cols[:, Q]
+        gxp, gxq, gyp, gyq = gx[:, P], gx[:, Q], gy[:, P], gy[:, Q]
+        vxx = (gxp * gxq).ravel()
+        vxy = (gxp * gyq + gyp * gxq).ravel()
+        vyy = (gyp * gyq).ravel()
         if lower:
-            keep = r >= c
-            r, c, tt, vxx, vxy, vyy = r[keep], c[keep], tt[keep], vxx[keep], vxy[keep], vyy[keep]
+            r, c = np.maximum(cp, cq).ravel(), np.minimum(cp, cq).ravel()
+        else:
+            r, c = cp.ravel(), cq.ravel()
+        tt = np.repeat(np.arange(T), len(pairs))
+        if lower:
             mk = M.row >= M.col
             mr, mc, mv = M.row[mk], M.col[mk], M.data[mk]
         else:
@@ -256,13 +265,16 @@ class _HAssembler:
         nnz = ukeys.size
         ne = r.size
         inv_loc, inv_m = inv[:ne], inv[ne:]
-        S = sp.csr_matrix(
-            (np.concatenate((vxx, vxy, vyy)),
-             (np.concatenate((inv_loc, inv_loc, inv_loc)),
-              np.concatenate((tt, tt + T, tt + 2 * T)))),
-            shape=(nnz, 3 * T))
-        S.sum_duplicates()
-        self.S = S
+        # S in CSC form, built directly: column t (t + T, t + 2T) holds triangle t's entries,
+        # which are already contiguous and in triangle order (duplicates are summed by the
+        # mat-vec)
+        cnt = np.bincount(tt, minlength=T)
+        indptr = np.zeros(3 * T + 1, dtype=np.int64)
+        np.cumsum(np.concatenate((cnt, cnt, cnt)), out=indptr[1:])
+        idx_dtype = np.int32 if max(nnz, indptr[-1]) < 2 ** 31 - 1 else np.int64
+        self.S = sp.csc_matrix((np.concatenate((vxx, vxy, vyy)),
+                                np.concatenate((inv_loc, inv_loc, inv_loc)).astype(idx_dtype),
+                                indptr.astype(idx_dtype)), shape=(nnz, 3 * T))
         self.m_data = np.bincount(inv_m, weights=mv, minlength=nnz)
         rows = (ukeys % n).astype(np.int32)
         colsH = (ukeys // n).astype(np.int64)
@@ -275,6 +287,31 @@ class _HAssembler:
     def assemble(self, b00, b01, b11):
         self.H.data[:] = self.S @ np.concatenate((b00, b01, b11)) + self.m_data
         return self.H
+
+
+class _Cache:
+    """Pattern assembler and factorisation (with its symbolic analysis) for one mesh."""
+
+    def __init__(self, problem: ProjectionProblem, factorization: str):
+        self.factorization = factorization
+        self.fac = _Factor(factorization)
+        self.asm = _HAssembler(problem, lower=self.fac.lower)
+        self.sig = self._signature(problem)
+
+    @staticmethod
+    def _signature(problem):
+        mats = [sp.csr_matrix(problem.M), sp.csr_matrix(problem.Gx), sp.csr_matrix(problem.Gy)]
+        return [(A.shape, A.indptr.copy(), A.indices.copy(), A.data.copy()) for A in mats]
+
+    def matches(self, problem: ProjectionProblem, factorization: str) -> bool:
+        if factorization != self.factorization:
+            return False
+        for (shape, ip, ix, d), A in zip(self.sig, [problem.M, problem.Gx, problem.Gy]):
+            A = sp.csr_matrix(A)
+            if (A.shape != shape or A.nnz != ix.size or not np.array_equal(A.indptr, ip)
+                    or not np.array_equal(A.indices, ix) or not np.array_equal(A.data, d)):
+                return False
+        return True
 
 
 class _Factor:
@@ -290,15 +327,24 @@ class _Factor:
         self._f = None
         self.time = 0.0
 
-    def factor(self, H):
+    def __getstate__(self):
+        # the numeric factor (a CHOLMOD / SuperLU object) is not picklable; drop it
+        d = dict(self.__dict__)
+        d["_f"] = None
+        return d
+
+    def factor(self, H, shift: float = 0.0):
+        """Factorise ``H + shift I`` (H in the pattern of the first call)."""
         t0 = time.perf_counter()
         if self.backend == "cholmod":
             from sksparse import cholmod
             if self._f is None:
                 self._f = cholmod.analyze(H, mode="supernodal", ordering_method="metis")
-            self._f.cholesky_inplace(H)
+            self._f.cholesky_inplace(H, beta=shift)
         else:
             from scipy.sparse.linalg import splu
+            if shift:
+                H = H + shift * sp.eye(H.shape[0], format="csc")
             self._f = splu(H, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                            options=dict(SymmetricMode=True))
         self.time += time.perf_counter() - t0
@@ -321,65 +367,132 @@ def _jnorm(v):
 
 
 class _NT:
-    """Nesterov-Todd scaling W = eta [[w0, w1^T], [w1, I + w1 w1^T/(1+w0)]] of every cone."""
+    """Nesterov-Todd scaling W = eta [[w0, w1^T], [w1, I + w1 w1^T/(1+w0)]] of every cone.
+
+    Also holds lambda = W z = W^-1 s and the quantities of lambda that every step-length
+    computation needs.
+    """
 
     def __init__(self, s, z):
         ns, nz = _jnorm(s), _jnorm(z)
         sb = s / ns
         zb = z / nz
-        gam = np.sqrt(0.5 * (1.0 + sb[0] * zb[0] + sb[1] * zb[1] + sb[2] * zb[2]))
-        self.wx = (sb[1] - zb[1]) / (2.0 * gam)
-        self.wy = (sb[2] - zb[2]) / (2.0 * gam)
+        gam2 = 2.0 * np.sqrt(0.5 * (1.0 + sb[0] * zb[0] + sb[1] * zb[1] + sb[2] * zb[2]))
+        self.wx = (sb[1] - zb[1]) / gam2
+        self.wy = (sb[2] - zb[2]) / gam2
         self.w0 = np.sqrt(1.0 + self.wx * self.wx + self.wy * self.wy)
         self.q = 1.0 / (1.0 + self.w0)
         self.eta = np.sqrt(ns / nz)
         self.ieta = 1.0 / self.eta
+        self.e2 = self.ieta * self.ieta
         self.lam = self.w(z)                      # lambda = W z = W^-1 s
         self.lnrm = np.sqrt(ns * nz)              # sqrt(lambda^T J lambda)
+        # lambda normalised to the unit hyperboloid, for max_step
+        self.il = 1.0 / self.lnrm
+        self.l0 = self.lam[0] * self.il
+        self.lx = self.lam[1] * self.il
+        self.ly = self.lam[2] * self.il
+        self.ql = 1.0 / (1.0 + self.l0)
 
     def w(self, v):
         d = self.wx * v[1] + self.wy * v[2]
         t = v[0] + d * self.q
-        return self.eta * np.array((self.w0 * v[0] + d, v[1] + t * self.wx, v[2] + t * self.wy))
+        out = np.empty_like(v)
+        np.multiply(self.w0, v[0], out=out[0])
+        out[0] += d
+        np.multiply(t, self.wx, out=out[1])
+        out[1] += v[1]
+        np.multiply(t, self.wy, out=out[2])
+        out[2] += v[2]
+        out *= self.eta
+        return out
+
+    def winv2(self, v):
+        """W^-2 v = eta^-2 (2 (Jw)(Jw)^T - J) v."""
+        d = 2.0 * (self.w0 * v[0] - self.wx * v[1] - self.wy * v[2])
+        out = np.empty_like(v)
+        np.multiply(d, self.w0, out=out[0])
+        out[0] -= v[0]
+        np.multiply(d, self.wx, out=out[1])
+        np.subtract(v[1], out[1], out=out[1])
+        np.multiply(d, self.wy, out=out[2])
+        np.subtract(v[2], out[2], out=out[2])
+        out *= self.e2
+        return out
 
     def winv(self, v):
         d = self.wx * v[1] + self.wy * v[2]
-        t = d * self.q - v[0]
-        return self.ieta * np.array((self.w0 * v[0] - d, v[1] + t * self.wx,
-                                     v[2] + t * self.wy))
+        t = d * self.q
+        t -= v[0]
+        out = np.empty_like(v)
+        np.multiply(self.w0, v[0], out=out[0])
+        out[0] -= d
+        np.multiply(t, self.wx, out=out[1])
+        out[1] += v[1]
+        np.multiply(t, self.wy, out=out[2])
+        out[2] += v[2]
+        out *= self.ieta
+        return out
+
+    def max_step(self, *ds):
+        """Largest alpha with lambda + alpha d in every cone, for each d (inf if none)."""
+        m = 0.0
+        for d in ds:
+            # Lorentz boost taking lambda/|lambda|_J to e applied to d: e + alpha rho must
+            # stay in the cone, i.e. alpha (|rho_1| - rho_0) <= 1
+            dd = self.lx * d[1] + self.ly * d[2]
+            rho0 = self.l0 * d[0]
+            rho0 -= dd
+            t = dd * self.ql
+            t -= d[0]
+            r1 = t * self.lx
+            r1 += d[1]
+            r2 = t * self.ly
+            r2 += d[2]
+            r1 *= r1
+            r2 *= r2
+            r1 += r2
+            np.sqrt(r1, out=r1)
+            r1 -= rho0
+            r1 *= self.il
+            m = max(m, float(r1.max(initial=0.0)))
+        return 1.0 / m if m > 0 else np.inf
 
 
 def _jprod(u, v):
     """Jordan product u o v = (u^T v, u0 v1 + v0 u1)."""
-    return np.array((u[0] * v[0] + u[1] * v[1] + u[2] * v[2],
-                     u[0] * v[1] + v[0] * u[1], u[0] * v[2] + v[0] * u[2]))
+    out = np.empty_like(u)
+    np.multiply(u[0], v[0], out=out[0])
+    out[0] += u[1] * v[1]
+    out[0] += u[2] * v[2]
+    np.multiply(u[0], v[1], out=out[1])
+    out[1] += v[0] * u[1]
+    np.multiply(u[0], v[2], out=out[2])
+    out[2] += v[0] * u[2]
+    return out
 
 
 def _jdiv(lam, r, lnrm):
     """Solve lam o w = r for w (lam in the interior), lnrm = sqrt(lam^T J lam)."""
+    out = np.empty_like(r)
     with np.errstate(all="ignore"):
         w0 = (lam[0] * r[0] - lam[1] * r[1] - lam[2] * r[2]) / (lnrm * lnrm)
         il0 = 1.0 / lam[0]
-        return np.array((w0, (r[1] - w0 * lam[1]) * il0, (r[2] - w0 * lam[2]) * il0))
-
-
-def _max_step(lam, lnrm, d):
-    """Largest alpha with lam + alpha d in the cone, over all triangles (inf if unbounded)."""
-    il = 1.0 / lnrm
-    l0, lx, ly = lam[0] * il, lam[1] * il, lam[2] * il
-    dd = lx * d[1] + ly * d[2]
-    rho0 = (l0 * d[0] - dd) * il
-    t = (dd / (1.0 + l0) - d[0])
-    r1 = (d[1] + t * lx) * il
-    r2 = (d[2] + t * ly) * il
-    m = float(np.max(np.hypot(r1, r2) - rho0, initial=0.0))
-    return 1.0 / m if m > 0 else np.inf
+        out[0] = w0
+        np.multiply(w0, lam[1], out=out[1])
+        np.subtract(r[1], out[1], out=out[1])
+        out[1] *= il0
+        np.multiply(w0, lam[2], out=out[2])
+        np.subtract(r[2], out[2], out=out[2])
+        out[2] *= il0
+    return out
 
 
 def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int = 80,
               warm=None, factorization: str = "auto", step_fraction: float = 0.99,
               refine_below: float = 1e-6, gap_factor: float = 0.1,
-              verbose: bool = False, _init="zero", _sshift=0.5, _zscale=1.0, _ncorr=0) -> ProjectionSolution:
+              correctors: int = 2, warm_start: bool = False,
+              verbose: bool = False) -> ProjectionSolution:
     """Solve the projection step with a structure-exploiting primal-dual interior-point method.
 
     Solves
@@ -400,9 +513,10 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
 
     (a 2x2 block per triangle) assembled vectorised into a sparsity pattern computed once and
     factorised once per iteration: CHOLMOD with a reused symbolic analysis when
-    ``scikit-sparse`` is importable, SuperLU in symmetric mode otherwise.  Late iterations
-    refine each step on the full (unreduced) Newton system, which keeps the dual residual at
-    rounding level although H becomes very ill-conditioned.
+    ``scikit-sparse`` is importable, SuperLU in symmetric mode otherwise.  When the residuals
+    stall late in the iteration (H then spans many orders of magnitude), each step is refined
+    on the full (unreduced) Newton system, which brings the dual residual back to rounding
+    level.
 
     Parameters
     ----------
@@ -412,18 +526,32 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
         Stop when the relative primal residual ``|A x + s - h| / |h|`` and the relative dual
         residual ``|M x - b + A^T z| / max(|b|, |M x|)`` are below ``tol`` and the relative gap
         ``s^T z / max(|x^T M x|, |b^T x|)`` is below ``gap_factor * tol``.  The error in ``x``
-        behaves like the square root of the gap; the default gives about 1e-6 relative.
-        Values below about 1e-12 may end in a numerical breakdown.
+        behaves like the square root of the gap: with the defaults the max-norm error
+        relative to max|x| was measured between 1e-9 and 1e-7 on the test and benchmark
+        problems (one test case showed 2e-6 at a gap of 1.3e-11, i.e. just outside this
+        criterion).  Values of ``tol`` below about 1e-11 may end in a numerical breakdown
+        (:class:`ConvergenceError`).
     max_iter : int, optional
         Maximum number of interior-point iterations.
     warm : ProjectionSolution or dict, optional
-        A previous solution (or its ``state``); its ``x`` is the starting point.
+        A previous solution (or its ``state``).  If it was computed on the same mesh (same
+        ``M``, ``Gx``, ``Gy``), its sparsity pattern and symbolic factorisation are reused.
+        Its ``x`` is the starting point only when ``warm_start=True``: on growth runs the
+        previous surface (feasible but on the boundary of many cones) was measured to cost
+        4-5 more iterations than the cold start.
+    warm_start : bool, optional
+        Start from ``warm["x"]`` instead of ``x = 0``.
     factorization : {"auto", "cholmod", "superlu"}, optional
         Sparse factorisation of H.  "auto" takes CHOLMOD when available.
     step_fraction : float, optional
         Fraction of the step to the cone boundary taken.
+    correctors : int, optional
+        Extra correctors per iteration (each one more solve with the same factorisation):
+        the second-order term is recomputed from the corrected direction and kept while it
+        lengthens the step.  2 saves about a fifth of the iterations on the disk benchmark.
     refine_below : float, optional
-        Iterative refinement of the Newton steps once the relative gap is below this.
+        Iterative refinement of the Newton steps is switched on when, with the relative gap
+        below this, the dual or primal residual above ``tol`` stops decreasing.
     gap_factor : float, optional
         The gap criterion is ``gap_factor * tol``.
     verbose : bool, optional
@@ -437,7 +565,8 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
         counts the triangular solves), ``residuals`` (``primal``, ``dual``, ``gap`` as used for
         stopping, the problem-level ``stationarity``, ``slope_violation``,
         ``complementarity``, the factorisation ``backend`` and timings) and ``state``
-        (``x``, ``s``, ``z``, ``backend``).
+        (``x``, ``s``, ``z``, ``backend``, ``history`` of the residuals, and ``cache``: the
+        pattern and symbolic factorisation, reused when ``state`` is passed as ``warm``).
 
     Raises
     ------
@@ -459,12 +588,29 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     kk = np.asarray(problem.k, dtype=float)
     M = sp.csr_matrix(problem.M)
     b = np.asarray(problem.b, dtype=float)
+    if not np.any(b) and np.all(np.hypot(problem.c[:, 0], problem.c[:, 1]) <= kk):
+        # nothing to move and x = 0 admissible: it is the minimiser (no relative gap exists)
+        x0, lam0 = np.zeros(n), np.zeros((T, 2))
+        res = {"primal": 0.0, "dual": 0.0, "gap": 0.0, "status": "solved",
+               "backend": "none", "solves": 0, "time": time.perf_counter() - t_start}
+        res.update(_kkt_residuals(problem, x0, lam0))
+        return ProjectionSolution(x=x0, lam=lam0, iterations=0, linear_solves=0,
+                                  residuals=res, state={"x": x0, "backend": "none"})
     G = sp.vstack((sp.csr_matrix(problem.Gx), sp.csr_matrix(problem.Gy)), format="csr")
     GT = G.T.tocsr()
 
-    fac = _Factor(factorization)
     t0 = time.perf_counter()
-    asm = _HAssembler(problem, lower=fac.lower)
+    # reuse the pattern and the symbolic factorisation of a previous solve on the same mesh
+    cache = None
+    if warm is not None:
+        wstate = warm if isinstance(warm, dict) else getattr(warm, "state", {})
+        cache = wstate.get("cache") if isinstance(wstate, dict) else None
+        if not (isinstance(cache, _Cache) and cache.matches(problem, factorization)):
+            cache = None
+    if cache is None:
+        cache = _Cache(problem, factorization)
+    fac, asm = cache.fac, cache.asm
+    fac.time = 0.0
     t_setup = time.perf_counter() - t0
     t_asm = 0.0
 
@@ -494,24 +640,20 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     nfact = 0
     nsolve = 0
     x = None
-    if warm is not None:
+    if warm is not None and warm_start:
         wx_ = warm.get("x") if isinstance(warm, dict) else getattr(warm, "x", None)
         if wx_ is not None and np.shape(wx_) == (n,):
             x = np.array(wx_, dtype=float)
     if x is None:
-        if _init == "ls":
-            # least squares with W = I: (M + A^T A) x = b + A^T h
-            factor(a2, zero, zero)
-            nfact += 1
-            x = fac.solve(b + AT_mul(h))
-            nsolve += 1
-        else:
-            x = np.zeros(n)
+        # x = 0: the support itself where c = 0.  (A least-squares start, (M + A^T A) x =
+        # b + A^T h, was measured worse: a point load gives it a spike that costs ~5 extra
+        # iterations, more on finer meshes.)
+        x = np.zeros(n)
     s = h - A_mul(x)
-    # shift s into the cone where needed, per triangle on its own scale area*k
-    s[0] = np.maximum(s[0], np.hypot(s[1], s[2]) + _sshift * h[0])
-    # z = zeta e with zeta the expected multiplier size: outflow volume / domain diameter
-    zeta = _zscale * np.abs(b - M @ x).sum() / np.sqrt(area.sum())
+    # shift s into the cone where needed, on each triangle's own scale area*k
+    s[0] = np.maximum(s[0], np.hypot(s[1], s[2]) + 0.5 * h[0])
+    # z = zeta e, zeta the expected multiplier size: load to move / domain diameter
+    zeta = np.abs(b - M @ x).sum() / np.sqrt(area.sum())
     if not np.isfinite(zeta) or zeta <= 0:
         zeta = 1.0
     z = np.zeros((3, T))
@@ -520,6 +662,7 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     nb = max(np.linalg.norm(b), 1e-300)
     nh = max(np.linalg.norm(h), 1e-300)
     iters = 0
+    refine = 0
     hist = []
     status = "max_iter"
     pres = dres = gap_rel = np.inf
@@ -552,27 +695,39 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
             break
         try:
             factor(a2 * W.ieta * W.ieta, W.wx, W.wy)
-        except Exception as exc:  # not positive definite / singular
-            status = f"factorisation failed ({type(exc).__name__}: {exc})"
-            break
+        except Exception as exc:  # numerically indefinite at rounding level
+            # retry with a tiny diagonal shift; refinement on the full system then
+            # corrects the steps for it
+            try:
+                fac.factor(asm.H, shift=1e-14 * float(np.abs(asm.H.data).max()))
+                refine = 3
+            except Exception:
+                status = f"factorisation failed ({type(exc).__name__}: {exc})"
+                break
         nfact += 1
-        refine = 2 if gap_rel < refine_below else 0
+        # refine the Newton steps on the full system once the dual (or primal) residual
+        # stalls late in the iteration (H is then very ill-conditioned); off otherwise, as
+        # each refinement costs a residual evaluation and a solve
+        gap_done = gap_rel <= gap_factor * tol
+        if not refine and gap_rel < refine_below and len(hist) > 1:
+            (pp, dp, _), (pc, dc, _) = hist[-2], hist[-1]
+            # a residual that stops decreasing (or grows) late signals inaccurate solves
+            stalled = ((dc > 1e-3 * tol and dc > 0.2 * dp)
+                       or (pc > 1e-3 * tol and pc > 0.2 * pp))
+            refine = 2 if (stalled or gap_done) else 0
 
         def reduced(rhs_x, rhs_z, rc):
             # eliminate ds, dz: H dx = rhs_x + A^T W^-1 (W^-1 rhs_z - lam \ rc)
             nonlocal nsolve
             u = _jdiv(lam, rc, lnrm)
-            dx = fac.solve(rhs_x + AT_mul(W.winv(W.winv(rhs_z) - u)))
+            dx = fac.solve(rhs_x + AT_mul(W.winv2(rhs_z) - W.winv(u)))
             nsolve += 1
             dzt = W.winv(A_mul(dx) - rhs_z) + u      # W dz
             return dx, u - dzt, dzt                  # dx, W^-1 ds, W dz
 
-        def newton(rhs_x, rhs_z, rc):
-            # reduced solve, then iterative refinement on the full system
+        def refined(rhs_x, rhs_z, rc, dx, dst, dzt):
+            # iterative refinement of a reduced solve on the full Newton system
             #   M dx + A^T W^-1 dzt = rhs_x,  A dx + W dst = rhs_z,  lam o (dst + dzt) = rc
-            dx, dst, dzt = reduced(rhs_x, rhs_z, rc)
-            if refine == 0:
-                return dx, dst, dzt
             nrc = max(np.linalg.norm(rc), 1e-300)
             best = None
             for it in range(refine + 1):
@@ -594,31 +749,40 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
 
         ll = _jprod(lam, lam)
         # predictor (affine scaling) step
-        dxa, dsa, dza = newton(-rx, -rz, -ll)
-        aa = min(1.0, _max_step(lam, lnrm, dsa), _max_step(lam, lnrm, dza))
+        dxa, dsa, dza = reduced(-rx, -rz, -ll)
+        aa = min(1.0, W.max_step(dsa, dza))
         # Mehrotra centring from the predicted complementarity
         ga = float(np.sum(_jprod(lam + aa * dsa, lam + aa * dza)[0]))
         sigma = min(1.0, max(0.0, ga / max(gap, 1e-300))) ** 3
+        if gap_done:
+            # gap already small enough, residuals not: keep mu (pure centring) so that the
+            # iterates do not run into the cone boundary at rounding level
+            sigma = 1.0
         rc = -ll - _jprod(dsa, dza)
         rc[0] += sigma * mu
-        dx, dst, dzt = newton(-rx, -rz, rc)
+        dx, dst, dzt = reduced(-rx, -rz, rc)
         if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(dst))
                 and np.all(np.isfinite(dzt))):
             status = "numerical breakdown (non-finite Newton step)"
             break
-        amax = min(_max_step(lam, lnrm, dst), _max_step(lam, lnrm, dzt))
-        for _ in range(_ncorr):
+        amax = W.max_step(dst, dzt)
+        for _ in range(correctors):
             # extra corrector: second-order term from the corrected direction itself
             if amax >= 1.0 / step_fraction:
                 break
             rc2 = -ll - _jprod(dst, dzt)
             rc2[0] += sigma * mu
-            d2 = newton(-rx, -rz, rc2)
-            a2max = min(_max_step(lam, lnrm, d2[1]), _max_step(lam, lnrm, d2[2]))
+            d2 = reduced(-rx, -rz, rc2)
+            a2max = W.max_step(d2[1], d2[2])
             if not a2max > 1.01 * amax:
                 break
             dx, dst, dzt = d2
             amax = a2max
+            rc = rc2
+        if refine:
+            # only the direction actually taken is refined
+            dx, dst, dzt = refined(-rx, -rz, rc, dx, dst, dzt)
+            amax = W.max_step(dst, dzt)
         alpha = min(1.0, step_fraction * amax)
         if verbose:
             print(f"      alpha_aff {aa:.3f} sigma {sigma:.2e} alpha {alpha:.3f}")
@@ -643,4 +807,5 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     return ProjectionSolution(x=x, lam=lam_out, iterations=iters, linear_solves=nfact,
                               residuals=residuals,
                               state={"x": x, "s": s.T.copy(), "z": z.T.copy(),
-                                     "backend": fac.backend, "history": hist})
+                                     "backend": fac.backend, "history": hist,
+                                     "cache": cache})

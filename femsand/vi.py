@@ -37,6 +37,19 @@ from .stepping import KEEP, Event, Progress, time_grid, with_event_times
 #: Solver backends of the projection step.
 SOLVERS = ("auto", "ipm", "clarabel", "alg2")
 
+#: Without CHOLMOD the interior point factorises with SuperLU, which the benchmark
+#: measured slower than Clarabel from about 30k nodes (65k triangles) up.
+SUPERLU_IPM_LIMIT = 30_000
+
+
+def auto_solver(nnodes: int) -> str:
+    """The backend ``solver="auto"`` picks: the structure-exploiting interior point
+    ``"ipm"`` (fastest in benchmarks/bench_conic.py, 1.1-4.4x Clarabel from 4k to 262k
+    triangles with CHOLMOD), or Clarabel on large meshes when CHOLMOD is missing."""
+    from .conic import cholmod_available
+
+    return "ipm" if cholmod_available() or nnodes <= SUPERLU_IPM_LIMIT else "clarabel"
+
 
 @dataclass
 class VariationalResult:
@@ -124,7 +137,8 @@ class VariationalModel:
         Source intensity ``w >= 0`` (see :func:`femsand.sources.as_source`).
     solver : {"auto", "ipm", "clarabel", "alg2"}
         Backend of the projection step.  ``"auto"`` takes the fastest available
-        (the structure-exploiting interior-point method ``"ipm"``).
+        (see :func:`auto_solver`): the structure-exploiting interior-point method
+        ``"ipm"``; Clarabel is the independent reference; ALG2 the simple fallback.
     tol : float, optional
         Solver tolerance (default 1e-10 for the interior-point solvers, whose error
         in ``h`` behaves like the square root of the gap, and 1e-8 for ALG2).
@@ -159,7 +173,7 @@ class VariationalModel:
         S = self.space
         self.M = S.M if mass == "consistent" else sp.diags(S.node_volumes()).tocsr()
         self.h0 = nodal_field(support, S, "support")
-        self.solver = "ipm" if solver == "auto" else solver
+        self.solver = auto_solver(domain.nnodes) if solver == "auto" else solver
         self.tol = tol if tol is not None else (1e-8 if self.solver == "alg2" else 1e-10)
         self.solver_options = dict(solver_options or {})
         k = triangle_field(k, S, "k (tangent of the angle of repose)")
