@@ -76,3 +76,8 @@ def open_distance(domain, x, y) -> np.ndarray:
     f = domain.mesh.facets[:, domain.open_facets]
     p = domain.mesh.p
     return distance_to_segments(x, y, p[:, f[0]].T, p[:, f[1]].T)
+
+
+def disc_table_m(r, t: float, intensity: float, radius: float = 1.0, k: float = 1.0):
+    r"""``m = |q| / k`` of :func:`disc_table_flux` (the flux magnitude per unit slope)."""
+    return disc_table_flux(r, t, intensity, radius, k) / k

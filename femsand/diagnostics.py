@@ -36,3 +36,25 @@ def error_norms(space: P1Space, u: np.ndarray, exact: np.ndarray) -> dict[str, f
     return {"L1": space.integrate(np.abs(e)),
             "L2": float(np.sqrt(max(e @ (space.M @ e), 0.0))),
             "Linf": float(np.max(np.abs(e)))}
+
+
+def ring_mean_radial_flux(space: P1Space, flux: np.ndarray, edges: np.ndarray,
+                          center=(0.0, 0.0)) -> np.ndarray:
+    r"""Area means of the radial flux :math:`q \cdot \hat r` over the rings
+    ``edges[i] < r < edges[i+1]`` (triangles assigned by their centroid).
+
+    The per-triangle flux of the variational model is not unique where a whole
+    region is critical (one multiplier per triangle, one balance per node); its means
+    over fixed regions converge, and this is the measure to compare with the exact
+    flux of axisymmetric solutions.
+    """
+    mesh = space.mesh
+    x, y = mesh.p[:, mesh.t].mean(axis=1)
+    dx, dy = x - center[0], y - center[1]
+    r = np.hypot(dx, dy)
+    qr = (flux[:, 0] * dx + flux[:, 1] * dy) / np.maximum(r, 1e-300)
+    ring = np.searchsorted(edges, r) - 1
+    ok = (ring >= 0) & (ring < len(edges) - 1)
+    area = np.bincount(ring[ok], weights=space.area[ok], minlength=len(edges) - 1)
+    total = np.bincount(ring[ok], weights=(space.area * qr)[ok], minlength=len(edges) - 1)
+    return total / np.maximum(area, 1e-300)

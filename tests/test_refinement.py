@@ -90,3 +90,28 @@ def test_bcre_self_convergence_at_fixed_nu():
     assert 0.8 < tab.orders("L2")[0] < 2.5, tab.orders("L2")
     for r in tab.results:
         assert r.balance_error.max() < 1e-8 and r.min_m.min() >= -1e-12
+
+
+def test_disc_flux_converges_in_the_mean():
+    # steady roof on an open disc table: q = (w / 2) r radially.  The flux per triangle
+    # is not unique (one multiplier per triangle, one balance per node), so the test
+    # measures ring means of q.r over fixed rings; they converge at first order, the
+    # order of the P1 surface itself.
+    edges = np.linspace(0.1, 0.9, 9)
+    dom = fs.Domain.disk(1.0, h=0.2).refined()
+    hs, errs = [], []
+    for _ in range(3):
+        res = fs.VariationalModel(dom, k=1.0, source=1.0).run(t_end=1.5, dt=0.5)
+        means = fs.diagnostics.ring_mean_radial_flux(fs.fem.p1_space(dom.mesh), res.flux, edges)
+        # exact ring means (area weight r dr) of the analytic flux
+        rr = np.linspace(edges[:-1], edges[1:], 2001)
+        q = analytic.disc_table_flux(rr, 1.5, 1.0)
+        exact = np.trapezoid(q * rr, rr, axis=0) / np.trapezoid(rr, rr, axis=0)
+        np.testing.assert_allclose(exact, (edges[1:] ** 3 - edges[:-1] ** 3)
+                                   / (3 * (edges[1:] ** 2 - edges[:-1] ** 2)), rtol=1e-6)
+        errs.append(np.abs(means - exact).mean())
+        hs.append(dom.mesh_size)
+        dom = dom.refined()
+    assert errs[0] > errs[1] > errs[2]
+    order = np.polyfit(np.log(hs), np.log(errs), 1)[0]
+    assert order > 0.8, (errs, order)
