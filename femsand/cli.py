@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -14,14 +13,21 @@ import numpy as np
 def bundled_mesh(name: str) -> Path:
     """Path of a mesh shipped with femsand (``disk``, ``table``, ``bin``, ``lshape``,
     ``plate_hole``)."""
+    import importlib.util
+
+    folders = [Path(__file__).resolve().parents[1] / "meshes"]     # a source checkout
     try:
-        folder = Path(str(resources.files("femsand.meshes")))
-    except ModuleNotFoundError:  # running from a source checkout
-        folder = Path(__file__).resolve().parents[1] / "meshes"
-    path = folder / f"{name}.msh"
-    if not path.is_file():
-        raise FileNotFoundError(f"no bundled mesh named {name!r} ({path})")
-    return path
+        spec = importlib.util.find_spec("femsand.meshes")          # an installed package
+    except ModuleNotFoundError:
+        spec = None
+    if spec is not None:
+        folders = [Path(p) for p in (spec.submodule_search_locations or [])] + folders
+    for folder in folders:
+        path = folder / f"{name}.msh"
+        if path.is_file():
+            return path
+    raise FileNotFoundError(f"no bundled mesh named {name!r} (looked in "
+                            f"{', '.join(map(str, folders))})")
 
 
 def _demo(args: argparse.Namespace) -> int:
