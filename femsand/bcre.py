@@ -245,7 +245,7 @@ class _Discretisation:
         mesh = domain.mesh
         self.space = space
         self.N = N = mesh.p.shape[1]
-        self.t = t = mesh.t.T.copy()                      # (T, 3)
+        self.t = mesh.t.T.copy()                          # (T, 3)
         self.area = A = space.area
         self.dphi = space.dphi                            # (T, 3, 2)
         self.G = np.einsum("tid,tjd->tij", self.dphi, self.dphi)   # grad phi_i . grad phi_j
@@ -419,7 +419,7 @@ class _Discretisation:
     def evaluate(self, h: np.ndarray, m: np.ndarray, jacobian: bool = True) -> dict:
         r"""Spatial terms at ``(h, m)``: exchange ``E``, transport ``L m``, outflow ``B``
         and, with ``jacobian``, their derivatives (element blocks)."""
-        N, t, A = self.N, self.t, self.area
+        N, t = self.N, self.t
         loc = self.local(h)
         psi = loc["psi"]
         Psi, sigma = self.upwind_psi(loc)

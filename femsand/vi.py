@@ -26,9 +26,8 @@ import scipy.sparse as sp
 
 from . import diagnostics
 from .domain import Domain
-from .errors import InputError
+from .errors import ConvergenceError, InputError
 from .fem import P1Space, p1_space
-from .errors import ConvergenceError
 from .output import SeriesWriter, load_checkpoint, save_checkpoint, write_history_csv
 from .projection import ProjectionProblem, ProjectionSolution
 from .sources import SourceLike, as_source, nodal_field, triangle_field

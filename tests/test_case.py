@@ -5,7 +5,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import femsand as fs
 from femsand.case import CaseError, load_case
 from femsand.cli import main
 from femsand.output import read_pvd

@@ -3,7 +3,6 @@ raises a clear femsand error (an InputError, which is a ValueError) -- never an
 unrelated exception."""
 
 import numpy as np
-import pytest
 import skfem
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
