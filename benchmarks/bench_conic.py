@@ -1,176 +1,383 @@
-"""Benchmark of the conic projection backends: Clarabel against the structure-exploiting IPM.
+"""Benchmark of the projection backends on growth runs: the structure-exploiting IPM, Clarabel, ALG2.
 
-Unit disk (``skfem.MeshTri.init_circle(r)``: 4096 / 16384 / 65536 / 262144 triangles for
-r = 5 / 6 / 7 / 8), whole boundary open (h0 = 0), k = 1, a point source at the centre with
-Q tau = pi/24, so that the first step is a cone of radius 0.5.  Row group "step 1" is that
-first projection; row group "growth" continues the pile for a few more steps (both solvers
-are given the same problem, built from the IPM's previous surface; both start from a cold
-point, the IPM reusing the previous step's sparsity pattern and symbolic factorisation).
-Both solvers run side by side in one process with the same BLAS thread setting.  ``--ref``
-adds, on the step-1 rows, each solver's error against Clarabel at tol 1e-12.
+Everything goes through ``VariationalModel(...).run`` (lumped mass, the package defaults), so the
+numbers are what users get.  All runs are made side by side in one process, sequentially, with
+the BLAS thread setting of ``--threads`` (threadpoolctl; default 1).
+
+Cases (``--cases``):
+
+* ``disc``: open unit disc (whole boundary open), point source Q = 1 at the centre, k = 1,
+  ``t_end = pi 0.9^3 / 3`` (the cone foot reaches r = 0.9), ``dt = t_end / 20``.
+* ``bin``: walled bin ``Domain.rectangle((0, 0), (2, 1), open="top")``,
+  ``DiskSource((0.6, 0.4), 0.1, 1.0)``, k = 0.8, ``t_end = 2``, ``dt = 0.1``.
+
+Meshes: one gmsh mesh of about 4k triangles per case (``Domain.disk(1, h)`` /
+``Domain.rectangle(..., h)``), refined uniformly (x4 triangles each time): 4k, 16k, 65k, 262k,
+1M.  At the sizes in ``--big`` (default 262k) only the first ``--big-steps`` steps are run
+(Clarabel takes ~35 s a step there).
+
+For each case and size, each solver's run is compared with a reference run (Clarabel at tol
+1e-12 by default, ``--ref-solver``): the error is ``max_n max_i |h_i^n - h_ref,i^n| / max h_ref``
+over all steps.  ALG2 (``--alg2-tol``, default 1e-6) runs only at ``--alg2-sizes``.
+
+``--one-step SIZE`` (default 1M, run in a subprocess so its peak RSS is its own): one IPM step of
+the disc case (the first step, a cone of radius ~0.42), reporting time, iterations and ru_maxrss.
 
 Usage::
 
-    python benchmarks/bench_conic.py                 # sizes 5 6 7 8, 3 growth steps
-    python benchmarks/bench_conic.py --sizes 5 6 --steps 2 --threads 0
+    python benchmarks/bench_conic.py                          # default: 4k,16k,65k (~15 min)
+    python benchmarks/bench_conic.py --sizes 4k,16k,65k,262k --big 262k   # full (~60 min)
+    python benchmarks/bench_conic.py --sizes 4k,16k --steps 5 --one-step none
+    python benchmarks/bench_conic.py --cases disc --sizes 65k --alg2-sizes none
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
 import time
+import warnings
 
 import numpy as np
-import scipy.sparse as sp
-import skfem
 
-from femsand.conic import cholmod_available, solve_clarabel, solve_ipm
-from femsand.projection import ProjectionProblem
+# measure the working tree this file belongs to, not whatever copy of femsand is installed
+_REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isdir(os.path.join(_REPO, "femsand")) and _REPO not in sys.path:
+    sys.path.insert(0, _REPO)
 
-
-def p1_gradients(mesh):
-    p, t = mesh.p, mesh.t
-    x0, y0 = p[0, t[0]], p[1, t[0]]
-    x1, y1 = p[0, t[1]], p[1, t[1]]
-    x2, y2 = p[0, t[2]], p[1, t[2]]
-    det = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-    gx = np.stack([y1 - y2, y2 - y0, y0 - y1]) / det
-    gy = np.stack([x2 - x1, x0 - x2, x1 - x0]) / det
-    T, N = t.shape[1], p.shape[1]
-    rows = np.tile(np.arange(T), 3)
-    Gx = sp.csr_matrix((gx.ravel(), (rows, t.ravel())), shape=(T, N))
-    Gy = sp.csr_matrix((gy.ravel(), (rows, t.ravel())), shape=(T, N))
-    return Gx, Gy, 0.5 * np.abs(det)
+SIZE_LEVEL = {"4k": 0, "16k": 1, "65k": 2, "262k": 3, "1M": 4}
+#: gmsh sizes giving about 4k triangles (checked: disc 4 1xx, bin 4 1xx)
+BASE_H = {"disc": 0.042, "bin": 0.0335}
 
 
-class DiskSetup:
-    """Open unit disk, point source at the centre; builds the problem of each step."""
-
-    def __init__(self, refine: int, qtau: float, k: float = 1.0):
-        self.mesh = skfem.MeshTri.init_circle(refine)
-        mesh = self.mesh
-
-        @skfem.BilinearForm
-        def mass(u, v, w):
-            return u * v
-
-        M = mass.assemble(skfem.Basis(mesh, skfem.ElementTriP1())).tocsr()
-        Gx, Gy, area = p1_gradients(mesh)
-        N = mesh.nvertices
-        self.free = np.setdiff1d(np.arange(N), mesh.boundary_nodes())
-        f = self.free
-        self.Mfull = M
-        self.M = M[f][:, f].tocsr()
-        self.Gx, self.Gy = Gx[:, f].tocsr(), Gy[:, f].tocsr()
-        self.area = area
-        self.k = np.full(mesh.nelements, k)
-        self.F = np.zeros(N)
-        self.F[np.argmin(np.sum(mesh.p ** 2, axis=0))] = qtau
-
-    def problem(self, h_prev_free):
-        h = np.zeros(self.mesh.nvertices)
-        h[self.free] = h_prev_free
-        b = (self.Mfull @ h + self.F)[self.free]
-        return ProjectionProblem(M=self.M, b=b, Gx=self.Gx, Gy=self.Gy,
-                                 c=np.zeros((self.mesh.nelements, 2)), area=self.area, k=self.k)
+def _levels(spec: str) -> list[str]:
+    if spec.strip().lower() in ("", "none"):
+        return []
+    out = [s.strip() for s in spec.split(",")]
+    for s in out:
+        if s not in SIZE_LEVEL:
+            raise SystemExit(f"unknown size {s!r}; choose from {', '.join(SIZE_LEVEL)}")
+    return out
 
 
-def run_pair(prob, ipm_tol, clar_tol, warm=None):
+def case_setup(case: str, level: str, steps: int | None = None):
+    """(domain, model kwargs, t_end, dt) of a case at a size; ``steps`` cuts t_end."""
+    import femsand
+
+    lv = SIZE_LEVEL[level]
+    if case == "disc":
+        dom = femsand.Domain.disk(1.0, h=BASE_H["disc"])
+        kw = dict(k=1.0, support=0.0, source=femsand.PointSource((0.0, 0.0), 1.0))
+        t_end = np.pi * 0.9 ** 3 / 3
+        dt = t_end / 20
+    elif case == "bin":
+        dom = femsand.Domain.rectangle((0.0, 0.0), (2.0, 1.0), h=BASE_H["bin"], open="top")
+        kw = dict(k=0.8, support=0.0, source=femsand.DiskSource((0.6, 0.4), 0.1, 1.0))
+        t_end, dt = 2.0, 0.1
+    else:
+        raise SystemExit(f"unknown case {case!r}")
+    if lv:
+        dom = dom.refined(lv)
+    nfull = int(round(t_end / dt))
+    if steps is not None and steps < nfull:
+        t_end = steps * dt
+    return dom, kw, t_end, dt
+
+
+def limit_threads(threads: int) -> None:
+    """Import every library that brings a BLAS / OpenMP pool, then limit them all (pools loaded
+    after a threadpool_limits call keep their own default, so this is re-applied per run)."""
+    import importlib
+
+    for mod in ("scipy.sparse.linalg", "clarabel", "sksparse.cholmod", "skfem", "pyamg"):
+        try:
+            importlib.import_module(mod)
+        except Exception:
+            pass
+    if threads > 0:
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(threads)
+
+
+THREADS = 1
+
+
+def run_solver(dom, kw, t_end, dt, solver, tol):
+    """One growth run through VariationalModel.run; per-step h recorded by callback."""
+    from femsand import VariationalModel
+
+    limit_threads(THREADS)
+
+    hs = []
     t0 = time.perf_counter()
-    c = solve_clarabel(prob, tol=clar_tol)
-    tc = time.perf_counter() - t0
+    model = VariationalModel(dom, solver=solver, tol=tol, **kw)
+    t_setup = time.perf_counter() - t0
     t0 = time.perf_counter()
-    s = solve_ipm(prob, tol=ipm_tol, warm=warm)
-    ti = time.perf_counter() - t0
-    err = np.max(np.abs(s.x - c.x)) / np.max(np.abs(c.x))
-    return c, tc, s, ti, err
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = model.run(t_end, dt, callback=lambda t, h, q, m: hs.append(h.copy()))
+    wall = time.perf_counter() - t0
+    return dict(res=res, hs=hs, wall=wall, setup=t_setup)
+
+
+def blas_report(threads: int) -> list[str]:
+    from threadpoolctl import threadpool_info
+
+    lines = ["BLAS thread pools (threadpoolctl, after limits): " + ", ".join(
+        f"{i['internal_api']}[{os.path.basename(i.get('filepath', '?'))}]:{i['num_threads']}"
+        for i in threadpool_info())]
+    lines.append(f"--threads {threads}; env OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
+                 f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
+    try:
+        with open("/proc/self/maps") as fh:
+            libs = sorted({ln.split()[-1] for ln in fh if len(ln.split()) >= 6
+                           and os.path.basename(ln.split()[-1]).startswith(
+                               ("libblas", "libopenblas", "liblapack", "libmkl",
+                                "libflexiblas", "libblis", "libcholmod"))})
+        lines.append("shared BLAS/LAPACK/CHOLMOD libraries mapped: " + ", ".join(libs))
+        real = sorted({os.path.realpath(p) for p in libs})
+        lines.append("  (resolved: " + ", ".join(real) + ")")
+    except OSError:
+        pass
+    return lines
+
+
+def one_step_child(level: str, threads: int) -> None:
+    """Subprocess body of --one-step: one IPM step of the disc case, JSON on stdout."""
+    import femsand  # noqa: F401
+    from femsand import VariationalModel
+
+    limit_threads(threads)
+
+    rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # MiB
+    r0 = rss()
+    t0 = time.perf_counter()
+    dom, kw, t_end, dt = case_setup("disc", level)
+    t_mesh = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    model = VariationalModel(dom, solver="ipm", **kw)
+    t_model = time.perf_counter() - t0
+    r1 = rss()
+    t0 = time.perf_counter()
+    res = model.run(dt, dt)
+    t_run = time.perf_counter() - t0
+    r2 = rss()
+    print(json.dumps(dict(level=level, tri=dom.ntriangles, nodes=dom.nnodes, t_mesh=t_mesh,
+                          t_model=t_model, t_run=t_run, step=float(res.step_seconds[0]),
+                          it=int(res.iterations[0]), ls=int(res.linear_solves[0]),
+                          rss_start=r0, rss_setup=r1, rss_end=r2,
+                          blas=blas_report(threads))))
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[5, 6, 7, 8],
-                    help="refinement levels of MeshTri.init_circle (5 -> 4096 triangles)")
-    ap.add_argument("--steps", type=int, default=3, help="growth steps after the first")
-    ap.add_argument("--threads", type=int, default=1,
-                    help="BLAS threads via threadpoolctl (0: leave as is)")
-    ap.add_argument("--ipm-tol", type=float, default=1e-10)
-    ap.add_argument("--clarabel-tol", type=float, default=1e-10)
-    ap.add_argument("--ref", action="store_true",
-                    help="also solve step 1 with Clarabel at tol 1e-12 and report each "
-                         "solver's max-norm error against it (slow: ~45 s at 262k)")
-    ap.add_argument("--qtau", type=float, default=np.pi / 24,
-                    help="point-source volume per step (pi/24: cone radius 0.5 for k = 1)")
+    ap.add_argument("--cases", default="disc,bin")
+    ap.add_argument("--sizes", default="4k,16k,65k",
+                    help="comma list of 4k,16k,65k,262k,1M (add 262k for the full run: about "
+                         "12-15 min per case at 5 steps, mostly Clarabel and its reference)")
+    ap.add_argument("--steps", type=int, default=None,
+                    help="cut every run to this many steps (default: the full 20)")
+    ap.add_argument("--big", default="65k,262k",
+                    help="sizes run with only --big-steps steps ('none': all sizes 20 steps; "
+                         "20 steps at 65k take ~9 min (disc) / ~12 min (bin), mostly Clarabel)")
+    ap.add_argument("--big-steps", type=int, default=5)
+    ap.add_argument("--solvers", default="ipm,clarabel")
+    ap.add_argument("--tol", type=float, default=1e-10, help="ipm and clarabel tolerance")
+    ap.add_argument("--alg2-sizes", default="4k,16k")
+    ap.add_argument("--alg2-tol", type=float, default=1e-6)
+    ap.add_argument("--alg2-steps", default="16k:5",
+                    help="per-size step cap of the ALG2 runs, e.g. '16k:5' (its ~15 s a step "
+                         "at 16k would take ~10 min for two 20-step runs); 'none': no cap")
+    ap.add_argument("--ref-solver", default="clarabel", choices=["clarabel", "ipm"])
+    ap.add_argument("--ref-tol", type=float, default=1e-12)
+    ap.add_argument("--ref2-tol", type=float, default=1e-11,
+                    help="second reference: the IPM at this tol (0: skip).  Clarabel's 1e-12 "
+                         "answer violates the slope bound by up to ~3e-7 relative; the IPM's "
+                         "is feasible to 1e-15 (at 1e-12 the IPM can break down: H indefinite)")
+    ap.add_argument("--one-step", default="1M", help="size of the single IPM step ('none' skips)")
+    ap.add_argument("--one-step-clarabel", action="store_true",
+                    help="also one Clarabel step at the --one-step size (slow, memory-hungry)")
+    ap.add_argument("--threads", type=int, default=1, help="BLAS threads (0: leave as is)")
+    ap.add_argument("--_child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
-    from threadpoolctl import threadpool_info, threadpool_limits
-    limiter = threadpool_limits(args.threads) if args.threads > 0 else None
-    blas = ", ".join(f"{i['internal_api']}({i.get('prefix', '')}):{i['num_threads']}"
-                     for i in threadpool_info())
-    print(f"BLAS/thread pools: {blas}")
-    if cholmod_available():
-        try:  # CHOLMOD links the system BLAS, which threadpoolctl may not list
-            with open("/proc/self/maps") as fh:
-                libs = sorted({ln.split()[-1] for ln in fh
-                               if ln.split()[-1].rsplit("/", 1)[-1].startswith(
-                                   ("libblas", "libopenblas", "liblapack", "libmkl",
-                                    "libflexiblas", "libblis"))})
-            print(f"system BLAS loaded (CHOLMOD): {', '.join(libs) or 'none found'}")
-        except OSError:
-            pass
-    print(f"CHOLMOD available: {cholmod_available()};  ipm tol {args.ipm_tol:.0e}, "
-          f"clarabel tol {args.clarabel_tol:.0e}, Q*tau = {args.qtau:.4f}")
-    hdr = (f"{'group':8s} {'tri':>7s} {'nodes':>7s} | {'clar s':>7s} {'it':>3s} {'ls':>3s} | "
-           f"{'ipm s':>7s} {'it':>3s} {'ls':>3s} {'sol':>3s} {'fact s':>7s} | "
-           f"{'max|dx|/max|x|':>14s} {'clar/ipm':>8s}")
-    print(hdr)
-    print("-" * len(hdr))
-    rows = []
-    for r in args.sizes:
-        setup = DiskSetup(r, args.qtau)
-        T, n = setup.mesh.nelements, setup.free.size
-        prob = setup.problem(np.zeros(n))
-        c, tc, s, ti, err = run_pair(prob, args.ipm_tol, args.clarabel_tol)
-        rows.append(("step 1", T, n, tc, c, ti, s, err))
-        extra = ""
-        if args.ref:
-            import warnings
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                ref = solve_clarabel(prob, tol=1e-12)
-            xs = np.max(np.abs(ref.x))
-            extra = (f"   vs clarabel(1e-12, {ref.residuals['status']}): ipm "
-                     f"{np.max(np.abs(s.x - ref.x)) / xs:.1e}, clarabel "
-                     f"{np.max(np.abs(c.x - ref.x)) / xs:.1e}")
-        print(f"{'step 1':8s} {T:7d} {n:7d} | {tc:7.2f} {c.iterations:3d} {c.linear_solves:3d} | "
-              f"{ti:7.2f} {s.iterations:3d} {s.linear_solves:3d} {s.residuals['solves']:3d} "
-              f"{s.residuals['time_factor']:7.2f} | {err:14.1e} {tc / ti:8.2f}{extra}",
-              flush=True)
-        if args.steps > 0:
-            tcs = tis = 0.0
-            its_c, its_i, ls_i, sol_i, errs, tf = [], [], [], [], [], 0.0
-            for _ in range(args.steps):
-                prob = setup.problem(s.x)
-                c, tc, s, ti, err = run_pair(prob, args.ipm_tol, args.clarabel_tol, warm=s)
-                tcs += tc
-                tis += ti
-                tf += s.residuals["time_factor"]
-                its_c.append(c.iterations)
-                its_i.append(s.iterations)
-                ls_i.append(s.linear_solves)
-                sol_i.append(s.residuals["solves"])
-                errs.append(err)
-            m = args.steps
-            print(f"{'growth':8s} {T:7d} {n:7d} | {tcs / m:7.2f} {np.mean(its_c):3.0f} "
-                  f"{np.mean(its_c):3.0f} | {tis / m:7.2f} {np.mean(its_i):3.0f} "
-                  f"{np.mean(ls_i):3.0f} {np.mean(sol_i):3.0f} {tf / m:7.2f} | {max(errs):14.1e} "
-                  f"{tcs / tis:8.2f}",
+    if args._child:
+        one_step_child(args._child, args.threads)
+        return
+
+    global THREADS
+    THREADS = args.threads
+    import femsand  # noqa: F401
+    limit_threads(args.threads)
+    from femsand.conic import cholmod_available
+
+    t_all = time.perf_counter()
+    cases, sizes = [c.strip() for c in args.cases.split(",")], _levels(args.sizes)
+    big, alg2_sizes = set(_levels(args.big)), set(_levels(args.alg2_sizes))
+    alg2_cap = {}
+    if args.alg2_steps.lower() != "none":
+        for item in args.alg2_steps.split(","):
+            lv, n = item.split(":")
+            alg2_cap[_levels(lv)[0]] = int(n)
+    solvers = [s.strip() for s in args.solvers.split(",")]
+    print(f"bench_conic: {' '.join(sys.argv)}")
+    print(f"femsand imported from {os.path.dirname(femsand.__file__)}")
+    print(f"python {sys.version.split()[0]}, cores {os.cpu_count()}, CHOLMOD {cholmod_available()}, "
+          f"tol {args.tol:.0e} (ipm, clarabel), alg2 tol {args.alg2_tol:.0e}, reference "
+          f"{args.ref_solver} tol {args.ref_tol:.0e}")
+    print(f"load average at start: {os.getloadavg()}", flush=True)
+
+    hdr = (f"{'case':4s} {'tri':>7s} {'nodes':>6s} {'steps':>5s} {'solver':>8s} | {'mean s':>7s} "
+           f"{'max s':>7s} {'it/st':>6s} {'ls/st':>6s} {'total s':>8s} | {'err vs ref':>10s} {'vs ipm ref':>10s} "
+           f"{'clar/ipm':>8s} {'load':>5s}")
+    table: list[str] = []
+    summary: dict = {}
+
+    def emit(line):
+        table.append(line)
+        print(line, flush=True)
+
+    def order():
+        # smaller sizes of every case first, then the one-step run, then the big sizes
+        small = [s for s in sizes if s not in big]
+        return [(s, c) for s in small for c in cases], [(s, c) for s in sizes if s in big
+                                                       for c in cases]
+
+    def bench(level, case):
+        steps = args.steps if args.steps is not None else (args.big_steps if level in big
+                                                           else None)
+        dom, kw, t_end, dt = case_setup(case, level, steps)
+        nst = int(round(t_end / dt))
+        print(f"\n[{case} {level}] {dom.ntriangles} triangles, {dom.nnodes} nodes, {nst} steps "
+              f"of dt {dt:.4g}; load {os.getloadavg()[0]:.2f}", flush=True)
+        runs = {}
+        try:
+            ref = run_solver(dom, kw, t_end, dt, args.ref_solver, args.ref_tol)
+            ref_name = f"{args.ref_solver}@{args.ref_tol:.0e}"
+        except Exception as exc:  # Clarabel may not reach 1e-12
+            print(f"  reference {args.ref_solver} tol {args.ref_tol:.0e} failed ({exc}); "
+                  f"using ipm at 1e-12", flush=True)
+            ref = run_solver(dom, kw, t_end, dt, "ipm", 1e-12)
+            ref_name = "ipm@1e-12"
+        runs["ref"] = ref
+        hmax = max(float(np.max(h)) for h in ref["hs"])
+        ref2 = None
+        if args.ref2_tol > 0:
+            try:
+                ref2 = run_solver(dom, kw, t_end, dt, "ipm", args.ref2_tol)
+            except Exception as exc:
+                print(f"  second reference ipm tol {args.ref2_tol:.0e} failed ({exc})", flush=True)
+        order_s = list(solvers) + (["alg2"] if level in alg2_sizes else [])
+        for sv in order_s:
+            tol = args.alg2_tol if sv == "alg2" else args.tol
+            load = os.getloadavg()[0]
+            nrun, te = nst, t_end
+            if sv == "alg2" and level in alg2_cap and alg2_cap[level] < nst:
+                nrun, te = alg2_cap[level], alg2_cap[level] * dt
+            try:
+                r = run_solver(dom, kw, te, dt, sv, tol)
+            except Exception as exc:
+                emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {sv:>8s} | "
+                     f"FAILED: {type(exc).__name__}: {str(exc)[:120]}")
+                continue
+            runs[sv] = r
+            res = r["res"]
+            err = max(float(np.max(np.abs(a - b))) for a, b in zip(r["hs"], ref["hs"])) / hmax
+            err2 = (max(float(np.max(np.abs(a - b))) for a, b in zip(r["hs"], ref2["hs"])) / hmax
+                    if ref2 is not None else float("nan"))
+            ss = res.step_seconds
+            assert len(ss) == nrun, (len(ss), nrun)
+            ratio = ""
+            if sv == "clarabel" and "ipm" in runs:
+                ratio = f"{ss.sum() / runs['ipm']['res'].step_seconds.sum():8.2f}"
+            emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nrun:5d} {sv:>8s} | "
+                 f"{ss.mean():7.3f} {ss.max():7.3f} {res.iterations.mean():6.1f} "
+                 f"{res.linear_solves.mean():6.1f} {ss.sum():8.2f} | {err:10.1e} {err2:10.1e} "
+                 f"{ratio:>8s} {load:5.2f}")
+            summary[(case, level, sv)] = dict(mean=ss.mean(), it=res.iterations.mean(),
+                                              total=ss.sum(), err=err)
+        rr = ref["res"]
+        emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {'ref':>8s} | "
+             f"{rr.step_seconds.mean():7.3f} {rr.step_seconds.max():7.3f} "
+             f"{rr.iterations.mean():6.1f} {rr.linear_solves.mean():6.1f} "
+             f"{rr.step_seconds.sum():8.2f} | {ref_name:>10s}")
+        if ref2 is not None:
+            rr = ref2["res"]
+            e = max(float(np.max(np.abs(a - b))) for a, b in zip(ref2["hs"], ref["hs"])) / hmax
+            emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {'ipm ref':>8s} | "
+                 f"{rr.step_seconds.mean():7.3f} {rr.step_seconds.max():7.3f} "
+                 f"{rr.iterations.mean():6.1f} {rr.linear_solves.mean():6.1f} "
+                 f"{rr.step_seconds.sum():8.2f} | {e:10.1e} {'ipm@' + format(args.ref2_tol, '.0e'):>10s}")
+
+    first, second = order()
+    print("\n" + hdr + "\n" + "-" * len(hdr), flush=True)
+    for level, case in first:
+        bench(level, case)
+
+    one = None
+    if args.one_step.lower() != "none":
+        _levels(args.one_step)
+        print(f"\n[one step] disc {args.one_step}, ipm, subprocess; load "
+              f"{os.getloadavg()[0]:.2f}", flush=True)
+        cmd = [sys.executable, os.path.abspath(__file__), "--_child", args.one_step,
+               "--threads", str(args.threads)]
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        child_rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+        if p.returncode == 0:
+            one = json.loads(p.stdout.strip().splitlines()[-1])
+            one["rss_children"] = child_rss
+            print(f"  {one['tri']} triangles: step {one['step']:.2f} s, {one['it']} iterations, "
+                  f"ru_maxrss {one['rss_end']:.0f} MiB (after mesh+model {one['rss_setup']:.0f} MiB)",
                   flush=True)
-    print("(times per step in seconds, fact s = IPM factorisation + solve time; growth rows: "
-          "mean over the steps, worst difference; ls = factorisations (Clarabel: iterations), "
-          f"sol = IPM triangular solves; IPM backend {s.residuals['backend']})")
-    if limiter is not None:
-        limiter.unregister() if hasattr(limiter, "unregister") else None
-    return rows
+        else:
+            print(f"  one-step run failed (rc {p.returncode}): {p.stderr[-2000:]}", flush=True)
+
+    for level, case in second:
+        bench(level, case)
+
+    print("\n" + "=" * 30 + " growth runs " + "=" * 30)
+    print("times: seconds per step (VariationalResult.step_seconds: the solve of each step); "
+          "it/st, ls/st: mean iterations and linear solves (factorisations) per step; "
+          "err vs ref: max over steps of max|h - h_ref| / max h_ref (ref: the 'ref' row's run; 'vs ipm ref': "
+          "same against the 'ipm ref' row's run); clar/ipm: total Clarabel "
+          "time / total ipm time; load: 1-min load average when the run started")
+    print(hdr + "\n" + "-" * len(hdr))
+    for ln in table:
+        print(ln)
+    if one:
+        print("\n" + "=" * 30 + " one IPM step " + "=" * 30)
+        print(f"disc {one['level']}: {one['tri']} triangles, {one['nodes']} nodes: step "
+              f"{one['step']:.2f} s ({one['it']} iterations, {one['ls']} factorisations); mesh "
+              f"{one['t_mesh']:.1f} s, model setup {one['t_model']:.1f} s, run() {one['t_run']:.2f} s")
+        print(f"ru_maxrss: {one['rss_start']:.0f} MiB at start, {one['rss_setup']:.0f} MiB after "
+              f"mesh+model, {one['rss_end']:.0f} MiB after the step (peak of the process; "
+              f"RUSAGE_CHILDREN {one['rss_children']:.0f} MiB)")
+        print("child BLAS: " + " | ".join(one["blas"][:2]))
+        if not args.one_step_clarabel:
+            print("Clarabel at this size: not run (~4x the 262k time per step, and its KKT "
+                  "system of ~9.5M x 9.5M needs far more memory; use --one-step-clarabel)")
+    if args.one_step_clarabel and args.one_step.lower() != "none":
+        dom, kw, t_end, dt = case_setup("disc", args.one_step)
+        r = run_solver(dom, kw, dt, dt, "clarabel", args.tol)
+        print(f"clarabel one step at {args.one_step}: {r['res'].step_seconds[0]:.2f} s, "
+              f"{int(r['res'].iterations[0])} iterations")
+
+    # iterations growth of the ipm, small -> big
+    print("\n" + "=" * 30 + " BLAS " + "=" * 30)
+    for ln in blas_report(args.threads):
+        print(ln)
+    for case in cases:
+        lv = [s for s in sizes if (case, s, "ipm") in summary]
+        if len(lv) >= 2:
+            a, b = summary[(case, lv[0], "ipm")]["it"], summary[(case, lv[-1], "ipm")]["it"]
+            print(f"{case}: ipm iterations/step {lv[0]} {a:.1f} -> {lv[-1]} {b:.1f} "
+                  f"(x{b / a:.2f})")
+    print(f"load average at end: {os.getloadavg()}; total wall {time.perf_counter() - t_all:.0f} s")
+    return summary
 
 
 if __name__ == "__main__":
