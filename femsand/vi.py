@@ -209,6 +209,7 @@ class VariationalModel:
                                          area=S.area, k=k)
         self._part_weights = _open_part_weights(domain)
         self._load_cache: np.ndarray | None = None
+        self._step_load: tuple | None = None
 
     def _event_configs(self, events: list[Event]) -> list[tuple[Event, tuple]]:
         """Validate every event before any computation: the configuration after each."""
@@ -231,14 +232,16 @@ class VariationalModel:
 
     def load(self, t0: float, t1: float | None = None) -> np.ndarray:
         """Nodal source load ``F_i = int w phi_i``: at ``t0``, or its mean over
-        ``[t0, t1]`` (cached for steady sources)."""
+        ``[t0, t1]`` (computed once for steady sources, and once per step otherwise)."""
         if self.source.steady:
             if self._load_cache is None:
                 self._load_cache = self.source.load(self.space, t0)
             return self._load_cache
         if t1 is None:
             return self.source.load(self.space, t0)
-        return self.source.step_load(self.space, t0, t1)
+        if self._step_load is None or self._step_load[0] != (t0, t1):
+            self._step_load = ((t0, t1), self.source.step_load(self.space, t0, t1))
+        return self._step_load[1]
 
     def _solve(self, problem: ProjectionProblem, warm: dict | None) -> ProjectionSolution:
         opts = dict(self.solver_options)
