@@ -96,10 +96,8 @@ class Case:
             else:
                 src = S.MovingSource(s["path"], s["speed"], s["rate"], s.get("radius", 0.0),
                                      s.get("start", 0.0), s.get("mode", "stop"))
-            if kind != "moving" and ("start" in s or "stop" in s):
+            if "start" in s or "stop" in s:      # off outside [start, stop)
                 src = src.between(s.get("start", 0.0), s.get("stop", math.inf))
-            elif kind == "moving" and "stop" in s:
-                src = src.between(s.get("start", 0.0), s["stop"])
             out.append(src)
         return S.SourceSum(out) if out else S.NoSource()
 

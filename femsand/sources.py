@@ -117,7 +117,8 @@ class MovingSource(Source):
     radius : float
         0 for a point source, else the radius of a uniform disc source.
     start : float
-        Time at which the source is at ``path[0]``.
+        Time at which the source leaves ``path[0]`` (before it, it pours at
+        ``path[0]``; use ``.between(start)`` to keep it off until then).
     """
 
     steady = False
