@@ -94,3 +94,12 @@ def test_unknown_boundary_group_fails_before_output(tmp_path, capsys):
 def test_invalid_toml_is_reported(tmp_path):
     with pytest.raises(CaseError, match="not valid TOML"):
         load_case(_write(tmp_path, "[mesh\nfile = 1"))
+
+
+def test_source_windows_in_case_files(tmp_path):
+    text = BASE.replace('type = "point"\ncenter = [0.0, 0.0]\nrate = 1.0',
+                        'type = "moving"\npath = [[-0.3, 0.0], [0.3, 0.0]]\nspeed = 1.0\n'
+                        'rate = 2.0\nstart = 0.1\nstop = 0.15').replace("t_end = 0.2", "t_end = 0.3")
+    case = load_case(_write(tmp_path, text))
+    res = case.make_model(case.domain()).run(**case.run_kwargs(None))
+    assert res.inflow[-1] == pytest.approx(2.0 * 0.05, rel=1e-12)
