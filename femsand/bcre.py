@@ -556,6 +556,7 @@ class BCREModel:
         if not isinstance(k, bool) and isinstance(k, (int, float, np.integer, np.floating)):
             _parameter(k, "k (tangent of the angle of repose)", positive=True)
         self.domain = domain
+        self._boundary_tags = domain.boundary_tags()
         self.space: P1Space = p1_space(domain.mesh)
         self.k = triangle_field(k, self.space, "k (tangent of the angle of repose)")
         self.h0 = nodal_field(support, self.space, "support")
@@ -887,7 +888,7 @@ class BCREModel:
         g = ev["g"]
         mT = m[self.domain.mesh.t].mean(axis=0)
         point = {"h": h, "thickness": h - self.h0, "m": m, "support": self.h0,
-                 "exchange": m * ev["Psi"] / self.nu, "boundary": self.domain.boundary_tags()}
+                 "exchange": m * ev["Psi"] / self.nu, "boundary": self._boundary_tags}
         cell = {"slope": np.hypot(g[:, 0], g[:, 1]), "psi": ev["psi"],
                 "flux": -mT[:, None] * g, "k": self.k}
         return point, cell

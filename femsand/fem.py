@@ -132,8 +132,10 @@ def locate_points(mesh: MeshTri, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray
     """
     xy = np.atleast_2d(np.asarray(xy, dtype=float))
     p, t = mesh.p, mesh.t
-    centroids = p[:, t].mean(axis=1).T
-    tree = cKDTree(centroids)
+    tree = getattr(mesh, "_femsand_centroid_tree", None)
+    if tree is None:            # built once per mesh: moving sources locate every step
+        tree = cKDTree(p[:, t].mean(axis=1).T)
+        object.__setattr__(mesh, "_femsand_centroid_tree", tree)
     ntri = t.shape[1]
     tri = np.full(len(xy), -1, dtype=np.int64)
     bary = np.zeros((len(xy), 3))

@@ -208,6 +208,7 @@ class VariationalModel:
                                          Gx=Gx[:, f].tocsr(), Gy=Gy[:, f].tocsr(), c=c,
                                          area=S.area, k=k)
         self._part_weights = _open_part_weights(domain)
+        self._boundary_tags = domain.boundary_tags()
         self._load_cache: np.ndarray | None = None
         self._step_load: tuple | None = None
 
@@ -399,7 +400,7 @@ class VariationalModel:
     def fields(self, h: np.ndarray, flux: np.ndarray, m: np.ndarray) -> tuple[dict, dict]:
         """Point and cell data written to VTK for the state ``h``."""
         point = {"h": h, "thickness": h - self.h0, "support": self.h0,
-                 "boundary": self.domain.boundary_tags()}
+                 "boundary": self._boundary_tags}
         cell = {"slope": diagnostics.slope(self.space, h), "flux": flux, "m": m,
                 "k": self.k}
         return point, cell

@@ -69,7 +69,7 @@ def test_moving_source_builds_a_windrow():
     # a ridge along the path: heights along y = 0.5 vary little between x = 0.6 and 1.4
     line = (np.abs(y - 0.5) < 0.03) & (x > 0.6) & (x < 1.4)
     assert res.h[line].min() > 0.5 * res.h[line].max()
-    assert np.abs(res.h - 0).max() < 0.5
+    assert res.h.max() < 0.5
 
 
 def test_bad_events_fail_before_computing(tmp_path):
