@@ -185,7 +185,11 @@ def main(argv=None):
                     help="sizes run with only --big-steps steps ('none': all sizes 20 steps; "
                          "20 steps at 65k take ~9 min (disc) / ~12 min (bin), mostly Clarabel)")
     ap.add_argument("--big-steps", type=int, default=5)
-    ap.add_argument("--solvers", default="ipm,clarabel")
+    ap.add_argument("--solvers", default="ipm,al,clarabel,clarabel@1e-11",
+                    help="comma list of solver[@tol] (default tol: --tol; 'al' uses --al-tol); "
+                         "clarabel@1e-11 is Clarabel at about the IPM's accuracy")
+    ap.add_argument("--al-tol", type=float, default=None,
+                    help="tolerance of the augmented Lagrangian (default: femsand's default)")
     ap.add_argument("--tol", type=float, default=1e-10, help="ipm and clarabel tolerance")
     ap.add_argument("--alg2-sizes", default="4k,16k")
     ap.add_argument("--alg2-tol", type=float, default=1e-6)
@@ -231,9 +235,9 @@ def main(argv=None):
           f"{args.ref_solver} tol {args.ref_tol:.0e}")
     print(f"load average at start: {os.getloadavg()}", flush=True)
 
-    hdr = (f"{'case':4s} {'tri':>7s} {'nodes':>6s} {'steps':>5s} {'solver':>8s} | {'mean s':>7s} "
+    hdr = (f"{'case':4s} {'tri':>7s} {'nodes':>6s} {'steps':>5s} {'solver':>14s} | {'mean s':>7s} "
            f"{'max s':>7s} {'it/st':>6s} {'ls/st':>6s} {'total s':>8s} | {'err vs ref':>10s} {'vs ipm ref':>10s} "
-           f"{'clar/ipm':>8s} {'load':>5s}")
+           f"{'t/t_ipm':>8s} {'load':>5s}")
     table: list[str] = []
     summary: dict = {}
 
@@ -272,8 +276,10 @@ def main(argv=None):
             except Exception as exc:
                 print(f"  second reference ipm tol {args.ref2_tol:.0e} failed ({exc})", flush=True)
         order_s = list(solvers) + (["alg2"] if level in alg2_sizes else [])
-        for sv in order_s:
-            tol = args.alg2_tol if sv == "alg2" else args.tol
+        for label in order_s:
+            sv, _, tol_s = label.partition("@")
+            tol = (float(tol_s) if tol_s else args.alg2_tol if sv == "alg2"
+                   else args.al_tol if sv == "al" else args.tol)
             load = os.getloadavg()[0]
             nrun, te = nst, t_end
             if sv == "alg2" and level in alg2_cap and alg2_cap[level] < nst:
@@ -281,10 +287,10 @@ def main(argv=None):
             try:
                 r = run_solver(dom, kw, te, dt, sv, tol)
             except Exception as exc:
-                emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {sv:>8s} | "
+                emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {label:>14s} | "
                      f"FAILED: {type(exc).__name__}: {str(exc)[:120]}")
                 continue
-            runs[sv] = r
+            runs[label] = r
             res = r["res"]
             err = max(float(np.max(np.abs(a - b))) for a, b in zip(r["hs"], ref["hs"])) / hmax
             err2 = (max(float(np.max(np.abs(a - b))) for a, b in zip(r["hs"], ref2["hs"])) / hmax
@@ -292,23 +298,23 @@ def main(argv=None):
             ss = res.step_seconds
             assert len(ss) == nrun, (len(ss), nrun)
             ratio = ""
-            if sv == "clarabel" and "ipm" in runs:
+            if label != "ipm" and "ipm" in runs:
                 ratio = f"{ss.sum() / runs['ipm']['res'].step_seconds.sum():8.2f}"
-            emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nrun:5d} {sv:>8s} | "
+            emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nrun:5d} {label:>14s} | "
                  f"{ss.mean():7.3f} {ss.max():7.3f} {res.iterations.mean():6.1f} "
                  f"{res.linear_solves.mean():6.1f} {ss.sum():8.2f} | {err:10.1e} {err2:10.1e} "
                  f"{ratio:>8s} {load:5.2f}")
-            summary[(case, level, sv)] = dict(mean=ss.mean(), it=res.iterations.mean(),
+            summary[(case, level, label)] = dict(mean=ss.mean(), it=res.iterations.mean(),
                                               total=ss.sum(), err=err)
         rr = ref["res"]
-        emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {'ref':>8s} | "
+        emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {'ref':>14s} | "
              f"{rr.step_seconds.mean():7.3f} {rr.step_seconds.max():7.3f} "
              f"{rr.iterations.mean():6.1f} {rr.linear_solves.mean():6.1f} "
              f"{rr.step_seconds.sum():8.2f} | {ref_name:>10s}")
         if ref2 is not None:
             rr = ref2["res"]
             e = max(float(np.max(np.abs(a - b))) for a, b in zip(ref2["hs"], ref["hs"])) / hmax
-            emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {'ipm ref':>8s} | "
+            emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {'ipm ref':>14s} | "
                  f"{rr.step_seconds.mean():7.3f} {rr.step_seconds.max():7.3f} "
                  f"{rr.iterations.mean():6.1f} {rr.linear_solves.mean():6.1f} "
                  f"{rr.step_seconds.sum():8.2f} | {e:10.1e} {'ipm@' + format(args.ref2_tol, '.0e'):>10s}")
@@ -366,16 +372,18 @@ def main(argv=None):
         print(f"clarabel one step at {args.one_step}: {r['res'].step_seconds[0]:.2f} s, "
               f"{int(r['res'].iterations[0])} iterations")
 
-    # iterations growth of the ipm, small -> big
+    # iterations growth of every solver, small -> big
     print("\n" + "=" * 30 + " BLAS " + "=" * 30)
     for ln in blas_report(args.threads):
         print(ln)
     for case in cases:
-        lv = [s for s in sizes if (case, s, "ipm") in summary]
-        if len(lv) >= 2:
-            a, b = summary[(case, lv[0], "ipm")]["it"], summary[(case, lv[-1], "ipm")]["it"]
-            print(f"{case}: ipm iterations/step {lv[0]} {a:.1f} -> {lv[-1]} {b:.1f} "
-                  f"(x{b / a:.2f})")
+        for label in solvers:
+            lv = [s for s in sizes if (case, s, label) in summary]
+            if len(lv) >= 2:
+                a = summary[(case, lv[0], label)]["it"]
+                b = summary[(case, lv[-1], label)]["it"]
+                print(f"{case}: {label} iterations/step {lv[0]} {a:.1f} -> {lv[-1]} {b:.1f} "
+                      f"(x{b / a:.2f})")
     print(f"load average at end: {os.getloadavg()}; total wall {time.perf_counter() - t_all:.0f} s")
     return summary
 

@@ -42,6 +42,7 @@ from typing import Any
 
 
 from .errors import InputError
+from .vi import SOLVERS
 
 _NUM = (int, float)
 
@@ -264,8 +265,8 @@ def validate(raw: dict, path: Path) -> Case:
         for k in ("nu", "lam", "eps_h", "eps_m"):
             if k in model:
                 raise CaseError(f"[model].{k}: only for type = 'bcre'")
-        if "solver" in model and model["solver"] not in ("auto", "ipm", "clarabel", "alg2"):
-            raise CaseError(f"[model].solver: expected one of auto, ipm, clarabel, alg2, got "
+        if "solver" in model and model["solver"] not in SOLVERS:
+            raise CaseError(f"[model].solver: expected one of {', '.join(SOLVERS)}, got "
                             f"{model['solver']!r}")
         if "tol" in model:
             _number(model["tol"], "[model].tol", positive=True)

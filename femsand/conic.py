@@ -32,6 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import ConvergenceError
+from .linalg import flush_subnormals
 from .projection import ProjectionProblem, ProjectionSolution
 
 __all__ = ["solve_clarabel", "solve_ipm", "cholmod_available"]
@@ -244,37 +245,42 @@ class _HAssembler:
         pairs = [(p, q) for p in range(m) for q in (range(p + 1) if lower else range(m))]
         P = np.array([p for p, _ in pairs])
         Q = np.array([q for _, q in pairs])
-        cp, cq = cols[:, P], cols[:, Q]
+        npairs = len(pairs)
+        ne = T * npairs
+        # S in CSC form, built directly: column t (t + T, t + 2T) holds triangle t's
+        # entries, contiguous and in triangle order (duplicates are summed by the mat-vec).
+        # Temporaries are freed as soon as possible: on 1M triangles they dominate the
+        # memory of the whole step.
+        data = np.empty(3 * ne)
         gxp, gxq, gyp, gyq = gx[:, P], gx[:, Q], gy[:, P], gy[:, Q]
-        vxx = (gxp * gxq).ravel()
-        vxy = (gxp * gyq + gyp * gxq).ravel()
-        vyy = (gyp * gyq).ravel()
+        np.multiply(gxp, gxq, out=data[:ne].reshape(T, npairs))
+        np.multiply(gyp, gyq, out=data[2 * ne:].reshape(T, npairs))
+        vxy = data[ne:2 * ne].reshape(T, npairs)
+        np.multiply(gxp, gyq, out=vxy)
+        vxy += gyp * gxq
+        del gxp, gxq, gyp, gyq, vxy, gx, gy
+        cp, cq = cols[:, P].ravel(), cols[:, Q].ravel()
+        del cols
         if lower:
-            r, c = np.maximum(cp, cq).ravel(), np.minimum(cp, cq).ravel()
-        else:
-            r, c = cp.ravel(), cq.ravel()
-        tt = np.repeat(np.arange(T), len(pairs))
-        if lower:
+            # CSC ordering of the lower triangle: key = col * n + row with row >= col
+            keys = np.minimum(cp, cq) * n + np.maximum(cp, cq)
             mk = M.row >= M.col
-            mr, mc, mv = M.row[mk], M.col[mk], M.data[mk]
+            mkeys = M.col[mk].astype(np.int64) * n + M.row[mk]
+            mv = M.data[mk]
         else:
-            mr, mc, mv = M.row, M.col, M.data
-        # CSC ordering: key = col * n + row
-        keys = np.concatenate((c.astype(np.int64) * n + r, mc.astype(np.int64) * n + mr))
-        ukeys, inv = np.unique(keys, return_inverse=True)
+            keys = cq * n + cp
+            mkeys = M.col.astype(np.int64) * n + M.row
+            mv = M.data
+        del cp, cq
+        ukeys = np.unique(np.concatenate((keys, mkeys)))
         nnz = ukeys.size
-        ne = r.size
-        inv_loc, inv_m = inv[:ne], inv[ne:]
-        # S in CSC form, built directly: column t (t + T, t + 2T) holds triangle t's entries,
-        # which are already contiguous and in triangle order (duplicates are summed by the
-        # mat-vec)
-        cnt = np.bincount(tt, minlength=T)
-        indptr = np.zeros(3 * T + 1, dtype=np.int64)
-        np.cumsum(np.concatenate((cnt, cnt, cnt)), out=indptr[1:])
-        idx_dtype = np.int32 if max(nnz, indptr[-1]) < 2 ** 31 - 1 else np.int64
-        self.S = sp.csc_matrix((np.concatenate((vxx, vxy, vyy)),
-                                np.concatenate((inv_loc, inv_loc, inv_loc)).astype(idx_dtype),
-                                indptr.astype(idx_dtype)), shape=(nnz, 3 * T))
+        idx_dtype = np.int32 if max(nnz, 3 * ne) < 2 ** 31 - 1 else np.int64
+        inv_loc = np.searchsorted(ukeys, keys).astype(idx_dtype)
+        del keys
+        inv_m = np.searchsorted(ukeys, mkeys)
+        indptr = np.arange(3 * T + 1, dtype=idx_dtype) * npairs
+        self.S = sp.csc_matrix((data, np.tile(inv_loc, 3), indptr), shape=(nnz, 3 * T))
+        del inv_loc
         self.m_data = np.bincount(inv_m, weights=mv, minlength=nnz)
         rows = (ukeys % n).astype(np.int32)
         colsH = (ukeys // n).astype(np.int64)
@@ -290,26 +296,29 @@ class _HAssembler:
 
 
 class _Cache:
-    """Pattern assembler and factorisation (with its symbolic analysis) for one mesh."""
+    """What a solve on one mesh can reuse: the pattern assembler and the factorisation
+    with its symbolic analysis.
+
+    It keeps references to the problem's ``M``, ``Gx``, ``Gy`` (no copies) to recognise
+    the same mesh again.
+    """
 
     def __init__(self, problem: ProjectionProblem, factorization: str):
         self.factorization = factorization
         self.fac = _Factor(factorization)
         self.asm = _HAssembler(problem, lower=self.fac.lower)
-        self.sig = self._signature(problem)
-
-    @staticmethod
-    def _signature(problem):
-        mats = [sp.csr_matrix(problem.M), sp.csr_matrix(problem.Gx), sp.csr_matrix(problem.Gy)]
-        return [(A.shape, A.indptr.copy(), A.indices.copy(), A.data.copy()) for A in mats]
+        self.mats = (problem.M, problem.Gx, problem.Gy)
 
     def matches(self, problem: ProjectionProblem, factorization: str) -> bool:
         if factorization != self.factorization:
             return False
-        for (shape, ip, ix, d), A in zip(self.sig, [problem.M, problem.Gx, problem.Gy]):
-            A = sp.csr_matrix(A)
-            if (A.shape != shape or A.nnz != ix.size or not np.array_equal(A.indptr, ip)
-                    or not np.array_equal(A.indices, ix) or not np.array_equal(A.data, d)):
+        for A, B in zip(self.mats, (problem.M, problem.Gx, problem.Gy)):
+            if A is B:
+                continue
+            A, B = sp.csr_matrix(A), sp.csr_matrix(B)
+            if (A.shape != B.shape or A.nnz != B.nnz or not np.array_equal(A.indptr, B.indptr)
+                    or not np.array_equal(A.indices, B.indices)
+                    or not np.array_equal(A.data, B.data)):
                 return False
         return True
 
@@ -336,22 +345,24 @@ class _Factor:
     def factor(self, H, shift: float = 0.0):
         """Factorise ``H + shift I`` (H in the pattern of the first call)."""
         t0 = time.perf_counter()
-        if self.backend == "cholmod":
-            from sksparse import cholmod
-            if self._f is None:
-                self._f = cholmod.analyze(H, mode="supernodal", ordering_method="metis")
-            self._f.cholesky_inplace(H, beta=shift)
-        else:
-            from scipy.sparse.linalg import splu
-            if shift:
-                H = H + shift * sp.eye(H.shape[0], format="csc")
-            self._f = splu(H, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                           options=dict(SymmetricMode=True))
+        with flush_subnormals():
+            if self.backend == "cholmod":
+                from sksparse import cholmod
+                if self._f is None:
+                    self._f = cholmod.analyze(H, mode="supernodal", ordering_method="metis")
+                self._f.cholesky_inplace(H, beta=shift)
+            else:
+                from scipy.sparse.linalg import splu
+                if shift:
+                    H = H + shift * sp.eye(H.shape[0], format="csc")
+                self._f = splu(H, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                               options=dict(SymmetricMode=True))
         self.time += time.perf_counter() - t0
 
     def solve(self, rhs):
         t0 = time.perf_counter()
-        out = self._f(rhs) if self.backend == "cholmod" else self._f.solve(rhs)
+        with flush_subnormals():
+            out = self._f(rhs) if self.backend == "cholmod" else self._f.solve(rhs)
         self.time += time.perf_counter() - t0
         return out
 
@@ -596,9 +607,6 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
         res.update(_kkt_residuals(problem, x0, lam0))
         return ProjectionSolution(x=x0, lam=lam0, iterations=0, linear_solves=0,
                                   residuals=res, state={"x": x0, "backend": "none"})
-    G = sp.vstack((sp.csr_matrix(problem.Gx), sp.csr_matrix(problem.Gy)), format="csr")
-    GT = G.T.tocsr()
-
     t0 = time.perf_counter()
     # reuse the pattern and the symbolic factorisation of a previous solve on the same mesh
     cache = None
@@ -610,6 +618,10 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     if cache is None:
         cache = _Cache(problem, factorization)
     fac, asm = cache.fac, cache.asm
+    # the transposes are views (CSC), not copies: on 1M triangles each copy of the
+    # gradient operators costs about 80 MB
+    Gx, Gy = sp.csr_matrix(problem.Gx), sp.csr_matrix(problem.Gy)
+    GxT, GyT = Gx.T, Gy.T
     fac.time = 0.0
     t_setup = time.perf_counter() - t0
     t_asm = 0.0
@@ -620,14 +632,16 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     h[1] = area * problem.c[:, 0]
     h[2] = area * problem.c[:, 1]
     a2 = area * area
-    zero = np.zeros(T)
 
     def A_mul(x):
-        g = G @ x
-        return np.array((zero, -area * g[:T], -area * g[T:]))
+        out = np.empty((3, T))
+        out[0] = 0.0
+        np.multiply(Gx @ x, area, out=out[1])
+        np.multiply(Gy @ x, area, out=out[2])
+        return np.negative(out, out=out)
 
     def AT_mul(z):
-        return -(GT @ np.concatenate((area * z[1], area * z[2])))
+        return -(GxT @ (area * z[1]) + GyT @ (area * z[2]))
 
     def factor(c, wx, wy):
         nonlocal t_asm
@@ -760,6 +774,7 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
             sigma = 1.0
         rc = -ll - _jprod(dsa, dza)
         rc[0] += sigma * mu
+        del dxa, dsa, dza
         dx, dst, dzt = reduced(-rx, -rz, rc)
         if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(dst))
                 and np.all(np.isfinite(dzt))):

@@ -6,34 +6,25 @@ All functions are vectorised over triangles; nothing here loops over nodes or el
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
-from skfem import Basis, BilinearForm, ElementTriP1, MeshTri
-from skfem.helpers import dot, grad
-
-
-@BilinearForm
-def mass_form(u, v, _):
-    r"""Consistent P1 mass: :math:`\int_\Omega u v \, dx`."""
-    return u * v
-
-
-@BilinearForm
-def laplace_form(u, v, _):
-    r"""P1 stiffness: :math:`\int_\Omega \nabla u \cdot \nabla v \, dx`."""
-    return dot(grad(u), grad(v))
+from skfem import Basis, ElementTriP1, MeshTri
 
 
 @dataclass(frozen=True)
 class P1Space:
     """Geometry and operators of the P1 space on one triangle mesh.
 
+    The matrices and the scikit-fem basis are built on first use only: the variational
+    model with the lumped mass needs neither ``M``, ``K`` nor ``basis``, which on a
+    1M-triangle mesh saves about 0.5 GB.
+
     Attributes
     ----------
-    basis : skfem.Basis
-        scikit-fem basis of the P1 element (for user forms and quadrature).
+    mesh : skfem.MeshTri
     area : ndarray, shape (T,)
         Triangle areas.
     dphi : ndarray, shape (T, 3, 2)
@@ -41,23 +32,42 @@ class P1Space:
     Gx, Gy : scipy.sparse.csr_matrix, shape (T, N)
         ``(Gx @ u)[T]`` and ``(Gy @ u)[T]`` are the components of the (constant)
         gradient of the P1 function with nodal values ``u`` on triangle ``T``.
-    M : scipy.sparse.csr_matrix, shape (N, N)
-        Consistent mass matrix.
-    K : scipy.sparse.csr_matrix, shape (N, N)
-        Stiffness matrix (``K = G^T A G``).
     """
 
-    basis: Basis
+    mesh: MeshTri
     area: np.ndarray
     dphi: np.ndarray
     Gx: sp.csr_matrix
     Gy: sp.csr_matrix
-    M: sp.csr_matrix
-    K: sp.csr_matrix
 
     @property
-    def mesh(self) -> MeshTri:
-        return self.basis.mesh
+    def nnodes(self) -> int:
+        return self.mesh.p.shape[1]
+
+    @cached_property
+    def basis(self) -> Basis:
+        """scikit-fem basis of the P1 element (for user forms and quadrature)."""
+        return Basis(self.mesh, ElementTriP1())
+
+    def _assemble(self, local: np.ndarray) -> sp.csr_matrix:
+        t = self.mesh.t
+        rows = np.repeat(t.T, 3, axis=1).ravel()
+        cols = np.tile(t.T, (1, 3)).ravel()
+        return sp.csr_matrix((local.ravel(), (rows, cols)), shape=(self.nnodes,) * 2)
+
+    @cached_property
+    def M(self) -> sp.csr_matrix:
+        r"""Consistent mass matrix :math:`M_{ij} = \int_\Omega \phi_i \phi_j\,dx`,
+        element by element ``area / 12 (1 + delta_ij)``."""
+        local = (self.area / 12.0)[:, None, None] * (np.ones((3, 3)) + np.eye(3))
+        return self._assemble(local)
+
+    @cached_property
+    def K(self) -> sp.csr_matrix:
+        r"""Stiffness matrix :math:`K_{ij} = \int_\Omega \nabla\phi_i \cdot \nabla\phi_j\,dx`
+        (``K = G^T A G``), element by element ``area dphi_i . dphi_j``."""
+        local = self.area[:, None, None] * np.einsum("tid,tjd->tij", self.dphi, self.dphi)
+        return self._assemble(local)
 
     def gradient(self, u: np.ndarray) -> np.ndarray:
         """Per-triangle gradient of the P1 function ``u``, shape (T, 2)."""
@@ -70,7 +80,7 @@ class P1Space:
     def node_volumes(self) -> np.ndarray:
         """Lumped mass: ``int phi_i dx`` for every node ``i``."""
         return np.bincount(self.mesh.t.ravel(), weights=np.tile(self.area / 3.0, 3),
-                           minlength=self.mesh.p.shape[1])
+                           minlength=self.nnodes)
 
 
 def triangle_geometry(p: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -101,8 +111,7 @@ def triangle_geometry(p: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def p1_space(mesh: MeshTri) -> P1Space:
-    """Assemble the P1 operators of ``mesh`` (see :class:`P1Space`)."""
-    basis = Basis(mesh, ElementTriP1())
+    """The P1 geometry and gradient operators of ``mesh`` (see :class:`P1Space`)."""
     signed, dphi = triangle_geometry(mesh.p, mesh.t)
     area = np.abs(signed)
     ntri, nnode = mesh.t.shape[1], mesh.p.shape[1]
@@ -110,9 +119,7 @@ def p1_space(mesh: MeshTri) -> P1Space:
     cols = mesh.t.T.ravel()
     Gx = sp.csr_matrix((dphi[:, :, 0].ravel(), (rows, cols)), shape=(ntri, nnode))
     Gy = sp.csr_matrix((dphi[:, :, 1].ravel(), (rows, cols)), shape=(ntri, nnode))
-    M = mass_form.assemble(basis).tocsr()
-    K = laplace_form.assemble(basis).tocsr()
-    return P1Space(basis=basis, area=area, dphi=dphi, Gx=Gx, Gy=Gy, M=M, K=K)
+    return P1Space(mesh=mesh, area=area, dphi=dphi, Gx=Gx, Gy=Gy)
 
 
 def locate_points(mesh: MeshTri, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

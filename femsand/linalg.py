@@ -6,11 +6,70 @@ Every solve checks its residual; a solve that misses its tolerance raises
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import ctypes.util
+import platform
+import struct
+
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .errors import ConvergenceError
+
+# x86-64 MXCSR: flush-to-zero (results) and denormals-are-zero (inputs)
+_FTZ_DAZ = 0x8040
+_MXCSR_OFFSET = 28          # of fenv_t in glibc on x86-64
+_libm = None
+
+
+def _load_libm():
+    global _libm
+    if _libm is None:
+        _libm = False
+        if platform.system() == "Linux" and platform.machine() in ("x86_64", "AMD64"):
+            try:
+                lib = ctypes.CDLL(ctypes.util.find_library("m") or "libm.so.6")
+                buf = ctypes.create_string_buffer(64)
+                if lib.fegetenv(buf) == 0:
+                    _libm = lib
+            except OSError:  # pragma: no cover - no glibc libm
+                pass
+    return _libm
+
+
+def subnormal_flushing_available() -> bool:
+    """Whether :func:`flush_subnormals` can change the floating-point mode here
+    (x86-64 Linux with glibc); elsewhere it is a no-op."""
+    return bool(_load_libm())
+
+
+@contextlib.contextmanager
+def flush_subnormals():
+    """Treat subnormal numbers as zero (x86 FTZ and DAZ) in this thread, then restore.
+
+    Late interior-point iterations factorise matrices whose entries span 1e20 and more;
+    fill-in entries of the Cholesky factor then decay into the subnormal range
+    (below 2.2e-308), where every operation on them costs 10-100 times more.  Measured
+    on a 262k-triangle step: the factorisations slowed from 0.2 s to 0.5 s from the
+    tenth iteration on.  Flushing changes values only below 2.2e-308.
+    """
+    lib = _load_libm()
+    if not lib:
+        yield
+        return
+    saved = ctypes.create_string_buffer(64)
+    lib.fegetenv(saved)
+    env = bytearray(saved.raw)
+    mx = struct.unpack_from("<I", env, _MXCSR_OFFSET)[0]
+    struct.pack_into("<I", env, _MXCSR_OFFSET, mx | _FTZ_DAZ)
+    lib.fesetenv(ctypes.create_string_buffer(bytes(env), 64))
+    try:
+        yield
+    finally:
+        lib.fesetenv(saved)
+
 
 #: Below this many unknowns ``method="auto"`` factorises; above it uses AMG-CG.
 #: In 2D a reused factorisation beats AMG-CG well past 1e5 unknowns on this

@@ -56,10 +56,10 @@ class SourceSum(Source):
         self.steady = all(p.steady for p in flat)
 
     def load(self, space: P1Space, t: float) -> np.ndarray:
-        return sum((p.load(space, t) for p in self.parts), np.zeros(space.M.shape[0]))
+        return sum((p.load(space, t) for p in self.parts), np.zeros(space.nnodes))
 
     def step_load(self, space: P1Space, t0: float, t1: float) -> np.ndarray:
-        return sum((p.step_load(space, t0, t1) for p in self.parts), np.zeros(space.M.shape[0]))
+        return sum((p.step_load(space, t0, t1) for p in self.parts), np.zeros(space.nnodes))
 
     def __repr__(self) -> str:
         return " + ".join(map(repr, self.parts))
@@ -85,12 +85,12 @@ class TimeWindow(Source):
     def load(self, space: P1Space, t: float) -> np.ndarray:
         if self.start <= t < self.stop:
             return self.source.load(space, t)
-        return np.zeros(space.M.shape[0])
+        return np.zeros(space.nnodes)
 
     def step_load(self, space: P1Space, t0: float, t1: float) -> np.ndarray:
         a, b = max(t0, self.start), min(t1, self.stop)
         if b <= a:
-            return np.zeros(space.M.shape[0])
+            return np.zeros(space.nnodes)
         return (b - a) / (t1 - t0) * self.source.step_load(space, a, b)
 
     def __repr__(self) -> str:
@@ -299,7 +299,7 @@ class NoSource(Source):
     """No material added."""
 
     def load(self, space: P1Space, t: float) -> np.ndarray:
-        return np.zeros(space.M.shape[0])
+        return np.zeros(space.nnodes)
 
     def __repr__(self) -> str:
         return "NoSource()"
@@ -340,7 +340,7 @@ def dirac_load(space: P1Space, pts: np.ndarray, weights: np.ndarray, what: str,
     keep = ~outside
     nodes = space.mesh.t[:, tri[keep]].T
     vals = bary[keep] * weights[keep, None]
-    return np.bincount(nodes.ravel(), weights=vals.ravel(), minlength=space.M.shape[0])
+    return np.bincount(nodes.ravel(), weights=vals.ravel(), minlength=space.nnodes)
 
 
 def _field(value, xy: np.ndarray, name: str, what: str) -> np.ndarray:

@@ -34,7 +34,8 @@ from .sources import SourceLike, as_source, nodal_field, triangle_field
 from .stepping import KEEP, Event, Progress, time_grid, with_event_times
 
 #: Solver backends of the projection step.
-SOLVERS = ("auto", "ipm", "clarabel", "alg2")
+SOLVERS = ("auto", "ipm", "al", "clarabel", "alg2")
+DEFAULT_TOL = {"ipm": 1e-10, "clarabel": 1e-10, "al": 1e-9, "alg2": 1e-8}
 
 #: Without CHOLMOD the interior point factorises with SuperLU, which the benchmark
 #: measured slower than Clarabel from about 30k nodes (65k triangles) up.
@@ -134,13 +135,19 @@ class VariationalModel:
         Support surface ``h0`` (nodal).  It must satisfy ``|grad h0| <= k``.
     source : Source, callable w(x, y, t), float or list, optional
         Source intensity ``w >= 0`` (see :func:`femsand.sources.as_source`).
-    solver : {"auto", "ipm", "clarabel", "alg2"}
+    solver : {"auto", "ipm", "al", "clarabel", "alg2"}
         Backend of the projection step.  ``"auto"`` takes the fastest available
         (see :func:`auto_solver`): the structure-exploiting interior-point method
-        ``"ipm"``; Clarabel is the independent reference; ALG2 the simple fallback.
+        ``"ipm"``.  Clarabel is the independent reference (slower, and its answer at
+        the default tolerance is only good to about 1e-5).  ``"al"`` (augmented
+        Lagrangian with semismooth Newton steps, warm-started) and ALG2 (the classical
+        splitting, no factorisation beyond one fixed matrix) are for comparison and
+        research: both were measured several times slower than ``"ipm"`` and less
+        accurate per unit of work (README, "Solvers").
     tol : float, optional
         Solver tolerance (default 1e-10 for the interior-point solvers, whose error
-        in ``h`` behaves like the square root of the gap, and 1e-8 for ALG2).
+        in ``h`` behaves like the square root of the gap, 1e-9 for ``"al"`` and 1e-8
+        for ALG2).
     solver_options : dict, optional
         Extra keyword arguments of the backend (e.g. ``r``, ``alpha``, ``max_iter``).
     mass : {"lumped", "consistent"}
@@ -173,7 +180,7 @@ class VariationalModel:
         self.M = S.M if mass == "consistent" else sp.diags(S.node_volumes()).tocsr()
         self.h0 = nodal_field(support, S, "support")
         self.solver = auto_solver(domain.nnodes) if solver == "auto" else solver
-        self.tol = tol if tol is not None else (1e-8 if self.solver == "alg2" else 1e-10)
+        self.tol = tol if tol is not None else DEFAULT_TOL[self.solver]
         self.solver_options = dict(solver_options or {})
         k = triangle_field(k, S, "k (tangent of the angle of repose)")
         self._initial = (domain, k, as_source(source))
@@ -195,7 +202,7 @@ class VariationalModel:
         """Set the admissible set (open part, k) and the source; assemble the step data."""
         self._check_support(k)
         self.domain, self.k, self.source = domain, k, source
-        S, n = self.space, self.space.M.shape[0]
+        S, n = self.space, self.space.nnodes
         self.fixed = domain.open_nodes
         free = np.ones(n, dtype=bool)
         free[self.fixed] = False
@@ -249,6 +256,9 @@ class VariationalModel:
         if self.solver == "alg2":
             from .alg2 import solve_alg2
             return solve_alg2(problem, tol=self.tol, warm=warm, **opts)
+        if self.solver == "al":
+            from .al import solve_al
+            return solve_al(problem, tol=self.tol, warm=warm, **opts)
         from . import conic
         fn = conic.solve_ipm if self.solver == "ipm" else conic.solve_clarabel
         return fn(problem, tol=self.tol, warm=warm, **opts)

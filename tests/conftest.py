@@ -2,6 +2,7 @@ import os
 from pathlib import Path
 
 import pytest
+from projection_cases import clarabel_refs, disk_open, square_sloped, square_walls  # noqa: F401
 
 os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
 

@@ -4,7 +4,7 @@ import scipy.sparse as sp
 
 import femsand as fs
 from femsand.fem import p1_space
-from femsand.linalg import SPDSolver
+from femsand.linalg import SPDSolver, flush_subnormals, subnormal_flushing_available
 
 
 @pytest.fixture(scope="module")
@@ -36,3 +36,24 @@ def test_cg_that_cannot_converge_raises_with_residual(spd):
 def test_unknown_method():
     with pytest.raises(ValueError, match="method must be"):
         SPDSolver(sp.eye(3), method="magic")
+
+
+@pytest.mark.skipif(not subnormal_flushing_available(),
+                    reason="floating-point mode control only on x86-64 Linux")
+def test_flush_subnormals_flushes_inside_and_restores_after():
+    normal = np.array([1e-300])
+    sub = normal * 1e-10                                # 1e-310: subnormal
+    assert sub[0] > 0.0
+    with flush_subnormals():
+        assert (normal * 1e-10)[0] == 0.0               # subnormal results flushed
+        assert (sub * 1e10)[0] == 0.0                   # subnormal inputs read as zero
+        assert (normal * 10.0)[0] == 1e-299             # normal numbers untouched
+    assert (normal * 1e-10)[0] > 0.0
+    assert (sub * 1e10)[0] > 0.0
+
+
+def test_flush_subnormals_restores_after_an_exception():
+    with pytest.raises(RuntimeError):
+        with flush_subnormals():
+            raise RuntimeError("inside")
+    assert (np.array([1e-300]) * 1e-10)[0] > 0.0
