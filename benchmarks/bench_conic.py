@@ -106,7 +106,18 @@ def limit_threads(threads: int) -> None:
 THREADS = 1
 
 
-def run_solver(dom, kw, t_end, dt, solver, tol):
+def parse_label(label: str):
+    """``solver[:key=value...][@tol]`` -> (solver, tol or None, solver_options)."""
+    head, _, tol_s = label.partition("@")
+    name, *items = head.split(":")
+    opts = {}
+    for item in items:
+        key, _, val = item.partition("=")
+        opts[key] = json.loads(val)
+    return name, (float(tol_s) if tol_s else None), opts
+
+
+def run_solver(dom, kw, t_end, dt, solver, tol, options=None):
     """One growth run through VariationalModel.run; per-step h recorded by callback."""
     from femsand import VariationalModel
 
@@ -114,7 +125,7 @@ def run_solver(dom, kw, t_end, dt, solver, tol):
 
     hs = []
     t0 = time.perf_counter()
-    model = VariationalModel(dom, solver=solver, tol=tol, **kw)
+    model = VariationalModel(dom, solver=solver, tol=tol, solver_options=options, **kw)
     t_setup = time.perf_counter() - t0
     t0 = time.perf_counter()
     with warnings.catch_warnings():
@@ -146,8 +157,8 @@ def blas_report(threads: int) -> list[str]:
     return lines
 
 
-def one_step_child(level: str, threads: int) -> None:
-    """Subprocess body of --one-step: one IPM step of the disc case, JSON on stdout."""
+def one_step_child(level: str, threads: int, label: str = "ipm") -> None:
+    """Subprocess body of --one-step: one step of the disc case, JSON on stdout."""
     import femsand  # noqa: F401
     from femsand import VariationalModel
 
@@ -159,14 +170,15 @@ def one_step_child(level: str, threads: int) -> None:
     dom, kw, t_end, dt = case_setup("disc", level)
     t_mesh = time.perf_counter() - t0
     t0 = time.perf_counter()
-    model = VariationalModel(dom, solver="ipm", **kw)
+    solver, tol, opts = parse_label(label)
+    model = VariationalModel(dom, solver=solver, tol=tol, solver_options=opts, **kw)
     t_model = time.perf_counter() - t0
     r1 = rss()
     t0 = time.perf_counter()
     res = model.run(dt, dt)
     t_run = time.perf_counter() - t0
     r2 = rss()
-    print(json.dumps(dict(level=level, tri=dom.ntriangles, nodes=dom.nnodes, t_mesh=t_mesh,
+    print(json.dumps(dict(label=label, level=level, tri=dom.ntriangles, nodes=dom.nnodes, t_mesh=t_mesh,
                           t_model=t_model, t_run=t_run, step=float(res.step_seconds[0]),
                           it=int(res.iterations[0]), ls=int(res.linear_solves[0]),
                           rss_start=r0, rss_setup=r1, rss_end=r2,
@@ -203,14 +215,17 @@ def main(argv=None):
                          "answer violates the slope bound by up to ~3e-7 relative; the IPM's "
                          "is feasible to 1e-15 (at 1e-12 the IPM can break down: H indefinite)")
     ap.add_argument("--one-step", default="1M", help="size of the single IPM step ('none' skips)")
+    ap.add_argument("--one-step-solvers", default="ipm",
+                    help="comma list of solver labels for the single step, one subprocess each")
     ap.add_argument("--one-step-clarabel", action="store_true",
                     help="also one Clarabel step at the --one-step size (slow, memory-hungry)")
     ap.add_argument("--threads", type=int, default=1, help="BLAS threads (0: leave as is)")
     ap.add_argument("--_child", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--_label", default="ipm", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
     if args._child:
-        one_step_child(args._child, args.threads)
+        one_step_child(args._child, args.threads, args._label)
         return
 
     global THREADS
@@ -235,7 +250,7 @@ def main(argv=None):
           f"{args.ref_solver} tol {args.ref_tol:.0e}")
     print(f"load average at start: {os.getloadavg()}", flush=True)
 
-    hdr = (f"{'case':4s} {'tri':>7s} {'nodes':>6s} {'steps':>5s} {'solver':>14s} | {'mean s':>7s} "
+    hdr = (f"{'case':4s} {'tri':>7s} {'nodes':>6s} {'steps':>5s} {'solver':>16s} | {'mean s':>7s} "
            f"{'max s':>7s} {'it/st':>6s} {'ls/st':>6s} {'total s':>8s} | {'err vs ref':>10s} {'vs ipm ref':>10s} "
            f"{'t/t_ipm':>8s} {'load':>5s}")
     table: list[str] = []
@@ -277,17 +292,18 @@ def main(argv=None):
                 print(f"  second reference ipm tol {args.ref2_tol:.0e} failed ({exc})", flush=True)
         order_s = list(solvers) + (["alg2"] if level in alg2_sizes else [])
         for label in order_s:
-            sv, _, tol_s = label.partition("@")
-            tol = (float(tol_s) if tol_s else args.alg2_tol if sv == "alg2"
-                   else args.al_tol if sv == "al" else args.tol)
+            sv, tol, opts = parse_label(label)
+            if tol is None:
+                tol = (args.alg2_tol if sv == "alg2" else args.al_tol if sv == "al"
+                       else args.tol)
             load = os.getloadavg()[0]
             nrun, te = nst, t_end
             if sv == "alg2" and level in alg2_cap and alg2_cap[level] < nst:
                 nrun, te = alg2_cap[level], alg2_cap[level] * dt
             try:
-                r = run_solver(dom, kw, te, dt, sv, tol)
+                r = run_solver(dom, kw, te, dt, sv, tol, opts)
             except Exception as exc:
-                emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {label:>14s} | "
+                emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {label:>16s} | "
                      f"FAILED: {type(exc).__name__}: {str(exc)[:120]}")
                 continue
             runs[label] = r
@@ -300,21 +316,21 @@ def main(argv=None):
             ratio = ""
             if label != "ipm" and "ipm" in runs:
                 ratio = f"{ss.sum() / runs['ipm']['res'].step_seconds.sum():8.2f}"
-            emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nrun:5d} {label:>14s} | "
+            emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nrun:5d} {label:>16s} | "
                  f"{ss.mean():7.3f} {ss.max():7.3f} {res.iterations.mean():6.1f} "
                  f"{res.linear_solves.mean():6.1f} {ss.sum():8.2f} | {err:10.1e} {err2:10.1e} "
                  f"{ratio:>8s} {load:5.2f}")
             summary[(case, level, label)] = dict(mean=ss.mean(), it=res.iterations.mean(),
                                               total=ss.sum(), err=err)
         rr = ref["res"]
-        emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {'ref':>14s} | "
+        emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {'ref':>16s} | "
              f"{rr.step_seconds.mean():7.3f} {rr.step_seconds.max():7.3f} "
              f"{rr.iterations.mean():6.1f} {rr.linear_solves.mean():6.1f} "
              f"{rr.step_seconds.sum():8.2f} | {ref_name:>10s}")
         if ref2 is not None:
             rr = ref2["res"]
             e = max(float(np.max(np.abs(a - b))) for a, b in zip(ref2["hs"], ref["hs"])) / hmax
-            emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {'ipm ref':>14s} | "
+            emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {'ipm ref':>16s} | "
                  f"{rr.step_seconds.mean():7.3f} {rr.step_seconds.max():7.3f} "
                  f"{rr.iterations.mean():6.1f} {rr.linear_solves.mean():6.1f} "
                  f"{rr.step_seconds.sum():8.2f} | {e:10.1e} {'ipm@' + format(args.ref2_tol, '.0e'):>10s}")
@@ -324,23 +340,24 @@ def main(argv=None):
     for level, case in first:
         bench(level, case)
 
-    one = None
+    ones = []
     if args.one_step.lower() != "none":
         _levels(args.one_step)
-        print(f"\n[one step] disc {args.one_step}, ipm, subprocess; load "
-              f"{os.getloadavg()[0]:.2f}", flush=True)
-        cmd = [sys.executable, os.path.abspath(__file__), "--_child", args.one_step,
-               "--threads", str(args.threads)]
-        p = subprocess.run(cmd, capture_output=True, text=True)
-        child_rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
-        if p.returncode == 0:
-            one = json.loads(p.stdout.strip().splitlines()[-1])
-            one["rss_children"] = child_rss
-            print(f"  {one['tri']} triangles: step {one['step']:.2f} s, {one['it']} iterations, "
-                  f"ru_maxrss {one['rss_end']:.0f} MiB (after mesh+model {one['rss_setup']:.0f} MiB)",
-                  flush=True)
-        else:
-            print(f"  one-step run failed (rc {p.returncode}): {p.stderr[-2000:]}", flush=True)
+        for label in args.one_step_solvers.split(","):
+            print(f"\n[one step] disc {args.one_step}, {label}, subprocess; load "
+                  f"{os.getloadavg()[0]:.2f}", flush=True)
+            cmd = [sys.executable, os.path.abspath(__file__), "--_child", args.one_step,
+                   "--_label", label, "--threads", str(args.threads)]
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            if p.returncode == 0:
+                one = json.loads(p.stdout.strip().splitlines()[-1])
+                ones.append(one)
+                print(f"  {one['tri']} triangles: step {one['step']:.2f} s, {one['it']} "
+                      f"iterations, ru_maxrss {one['rss_end']:.0f} MiB (after mesh+model "
+                      f"{one['rss_setup']:.0f} MiB)", flush=True)
+            else:
+                print(f"  one-step run failed (rc {p.returncode}): {p.stderr[-2000:]}",
+                      flush=True)
 
     for level, case in second:
         bench(level, case)
@@ -354,18 +371,18 @@ def main(argv=None):
     print(hdr + "\n" + "-" * len(hdr))
     for ln in table:
         print(ln)
-    if one:
-        print("\n" + "=" * 30 + " one IPM step " + "=" * 30)
+    for one in ones:
+        print("\n" + "=" * 30 + f" one step: {one['label']} " + "=" * 30)
         print(f"disc {one['level']}: {one['tri']} triangles, {one['nodes']} nodes: step "
               f"{one['step']:.2f} s ({one['it']} iterations, {one['ls']} factorisations); mesh "
               f"{one['t_mesh']:.1f} s, model setup {one['t_model']:.1f} s, run() {one['t_run']:.2f} s")
-        print(f"ru_maxrss: {one['rss_start']:.0f} MiB at start, {one['rss_setup']:.0f} MiB after "
-              f"mesh+model, {one['rss_end']:.0f} MiB after the step (peak of the process; "
-              f"RUSAGE_CHILDREN {one['rss_children']:.0f} MiB)")
+        print(f"ru_maxrss (peak of the subprocess): {one['rss_start']:.0f} MiB at start, "
+              f"{one['rss_setup']:.0f} MiB after mesh+model, {one['rss_end']:.0f} MiB after the "
+              f"step")
         print("child BLAS: " + " | ".join(one["blas"][:2]))
-        if not args.one_step_clarabel:
-            print("Clarabel at this size: not run (~4x the 262k time per step, and its KKT "
-                  "system of ~9.5M x 9.5M needs far more memory; use --one-step-clarabel)")
+    if ones and not args.one_step_clarabel:
+        print("Clarabel at this size: not run (~4x the 262k time per step, and its KKT "
+              "system of ~9.5M x 9.5M needs far more memory; use --one-step-clarabel)")
     if args.one_step_clarabel and args.one_step.lower() != "none":
         dom, kw, t_end, dt = case_setup("disc", args.one_step)
         r = run_solver(dom, kw, dt, dt, "clarabel", args.tol)

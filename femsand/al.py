@@ -72,7 +72,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import ConvergenceError
-from .projection import ProjectionProblem, ProjectionSolution
+from .newton import NewtonCache
+from .projection import ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals
 
 __all__ = ["solve_al", "default_al_penalty"]
 
@@ -159,7 +160,7 @@ def _line_search(pen, y0x, y0y, gdx, gdy, c1, c2, max_eval=30, rtol=1e-2):
         n += 1
 
 
-def solve_al(problem: ProjectionProblem, *, tol: float = 1e-9, max_iter: int = 200,
+def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 500,
              penalty: float | None = None, warm=None, factorization: str = "auto",
              inner_ratio: float = 0.1, penalty_growth: float = 10.0, verbose: bool = False) -> ProjectionSolution:
     r"""Solve the projection step by an augmented Lagrangian with semismooth Newton steps.
@@ -211,9 +212,7 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-9, max_iter: int = 2
     ConvergenceError
         If the tolerance is not reached within ``max_iter`` Newton steps.
     """
-    from .conic import _Cache, _check_problem, _kkt_residuals
-
-    _check_problem(problem)
+    check_problem(problem)
     t_start = time.perf_counter()
     n, T = problem.n, problem.ntri
     area = np.asarray(problem.area, dtype=float)
@@ -221,15 +220,11 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-9, max_iter: int = 2
     M = sp.csr_matrix(problem.M)
     b = np.asarray(problem.b, dtype=float)
     Gx, Gy = sp.csr_matrix(problem.Gx), sp.csr_matrix(problem.Gy)
-    GxT, GyT = Gx.T.tocsr(), Gy.T.tocsr()
+    GxT, GyT = Gx.T, Gy.T          # views, not copies
     cx, cy = problem.c[:, 0], problem.c[:, 1]
 
-    wstate = {}
-    if warm is not None:
-        wstate = warm if isinstance(warm, dict) else getattr(warm, "state", {}) or {}
-    cache = wstate.get("cache")
-    if not (isinstance(cache, _Cache) and cache.matches(problem, factorization)):
-        cache = _Cache(problem, factorization)
+    wstate = warm if isinstance(warm, dict) else getattr(warm, "state", None) or {}
+    cache = NewtonCache.reuse(problem, warm, factorization)
     fac, asm = cache.fac, cache.asm
     fac.time = 0.0
     t_setup = time.perf_counter() - t_start
@@ -317,7 +312,7 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-9, max_iter: int = 2
             f"{updates} multiplier updates: constraint residual {pres:.2e}, stationarity "
             f"{dres:.2e} (tol {tol:.1e}, penalty {r:.2e})",
             residual=max(pres, dres), iterations=iters)
-    residuals.update(_kkt_residuals(problem, x, lam_out))
+    residuals.update(kkt_residuals(problem, x, lam_out))
     return ProjectionSolution(x=x, lam=lam_out, iterations=iters,
                               linear_solves=iters + int(cold),
                               residuals=residuals,

@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("demo", help="grow a cone on the bundled open disk and write VTK")
     p.add_argument("--out", default="femsand-demo", help="output folder (default femsand-demo)")
     p.add_argument("--steps", type=int, default=20, help="number of time steps (default 20)")
-    p.add_argument("--solver", default="auto", help="ipm, clarabel, alg2 or auto")
+    p.add_argument("--solver", default="auto", help="auto, ipm, al, clarabel or alg2")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_demo)
     p = sub.add_parser("run", help="run a case file (TOML): mesh, model, sources, times, output")

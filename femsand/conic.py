@@ -32,40 +32,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import ConvergenceError
-from .linalg import flush_subnormals
-from .projection import ProjectionProblem, ProjectionSolution
+from .newton import NewtonCache, cholmod_available
+from .projection import ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals
 
 __all__ = ["solve_clarabel", "solve_ipm", "cholmod_available"]
-
-
-# ----------------------------------------------------------------------------------------
-# helpers
-# ----------------------------------------------------------------------------------------
-
-def _kkt_residuals(problem: ProjectionProblem, x: np.ndarray, lam: np.ndarray) -> dict:
-    """Problem-level residuals of a candidate solution (all relative)."""
-    g = problem.gradients(x)
-    r = problem.stationarity_residual(x, lam)
-    scale = max(np.linalg.norm(problem.b), np.linalg.norm(problem.M @ x), 1e-300)
-    gn = np.hypot(g[:, 0], g[:, 1])
-    mu = np.hypot(lam[:, 0], lam[:, 1])
-    viol = float(np.max((gn - problem.k) / problem.k, initial=0.0))
-    # complementarity: area-weighted mu_T (k_T - |g_T|), relative to sum area mu k
-    comp_scale = max(float(np.sum(problem.area * mu * problem.k)), 1e-300)
-    comp = float(abs(np.sum(problem.area * mu * (problem.k - gn)))) / comp_scale
-    return {"stationarity": float(np.linalg.norm(r) / scale),
-            "slope_violation": max(viol, 0.0),
-            "complementarity": comp}
-
-
-def _check_problem(problem: ProjectionProblem) -> None:
-    n, T = problem.n, problem.ntri
-    if problem.Gx.shape != (T, n) or problem.Gy.shape != (T, n):
-        raise ValueError("Gx, Gy must have shape (T, n)")
-    if problem.c.shape != (T, 2) or problem.k.shape != (T,) or problem.b.shape != (n,):
-        raise ValueError("inconsistent problem shapes")
-    if np.any(problem.area <= 0) or np.any(problem.k <= 0):
-        raise ValueError("areas and slopes k must be positive")
 
 
 # ----------------------------------------------------------------------------------------
@@ -117,7 +87,7 @@ def solve_clarabel(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: 
     """
     import clarabel
 
-    _check_problem(problem)
+    check_problem(problem)
     n, T = problem.n, problem.ntri
     area = np.asarray(problem.area, dtype=float)
     P = sp.triu(problem.M, format="csc")
@@ -160,7 +130,7 @@ def solve_clarabel(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: 
                  "res_primal": float(info.res_primal), "res_dual": float(info.res_dual),
                  "status": status, "time": elapsed}
     if x.shape == (n,) and np.all(np.isfinite(x)):
-        residuals.update(_kkt_residuals(problem, x, lam))
+        residuals.update(kkt_residuals(problem, x, lam))
     iters = int(sol.iterations)
     worst = max(residuals["gap_rel"], residuals["res_primal"], residuals["res_dual"])
     if status == "Solved":
@@ -183,189 +153,6 @@ def solve_clarabel(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: 
 # ----------------------------------------------------------------------------------------
 # Structure-exploiting interior-point method
 # ----------------------------------------------------------------------------------------
-
-def cholmod_available() -> bool:
-    """Whether CHOLMOD (``scikit-sparse``) can be imported."""
-    try:
-        import sksparse.cholmod  # noqa: F401
-    except Exception:  # pragma: no cover - depends on the environment
-        return False
-    return True
-
-
-def _local_structure(problem: ProjectionProblem):
-    """Padded per-triangle node lists and gradient coefficients, arrays of shape (T, m).
-
-    ``m`` is the largest number of free nodes of a triangle (3 for P1; fewer where Dirichlet
-    nodes were eliminated, the missing slots padded with zero coefficients).
-    """
-    T, n = problem.ntri, problem.n
-    Gx = sp.coo_matrix(problem.Gx)
-    Gy = sp.coo_matrix(problem.Gy)
-    row = np.concatenate((Gx.row, Gy.row)).astype(np.int64)
-    col = np.concatenate((Gx.col, Gy.col)).astype(np.int64)
-    ux, uy = np.concatenate((Gx.data, np.zeros(Gy.nnz))), np.concatenate((np.zeros(Gx.nnz),
-                                                                           Gy.data))
-    keys, inv = np.unique(row * n + col, return_inverse=True)
-    urow, ucol = keys // n, keys % n
-    vx = np.bincount(inv, weights=ux, minlength=keys.size)
-    vy = np.bincount(inv, weights=uy, minlength=keys.size)
-    cnt = np.bincount(urow, minlength=T)
-    m = max(int(cnt.max(initial=0)), 1)
-    start = np.zeros(T + 1, dtype=np.int64)
-    np.cumsum(cnt, out=start[1:])
-    slot = np.arange(keys.size) - start[urow]
-    cols = np.zeros((T, m), dtype=np.int64)
-    gx = np.zeros((T, m))
-    gy = np.zeros((T, m))
-    cols[urow, slot] = ucol
-    gx[urow, slot] = vx
-    gy[urow, slot] = vy
-    # padded slots point at the row's first node (coefficient 0), node 0 for empty rows
-    pad = np.arange(m)[None, :] >= cnt[:, None]
-    cols[pad] = np.broadcast_to(cols[:, :1], (T, m))[pad]
-    return cols, gx, gy
-
-
-class _HAssembler:
-    """Assemble ``H = M + sum_T G_T^T B_T G_T`` (B_T symmetric 2x2) into a fixed pattern.
-
-    The pattern (lower triangle for CHOLMOD, full otherwise) is computed once; each
-    assembly is one sparse mat-vec ``data = S @ [B00; B01; B11] + M_data``.
-    """
-
-    def __init__(self, problem: ProjectionProblem, lower: bool):
-        n, T = problem.n, problem.ntri
-        cols, gx, gy = _local_structure(problem)
-        m = cols.shape[1]
-        M = sp.coo_matrix(problem.M)
-        # local contributions of triangle t for local pairs (p, q): all m*m pairs for the
-        # full pattern, the m(m+1)/2 pairs p >= q (mapped to row >= col) for the lower one;
-        # arrays of shape (T, npairs), raveled triangle-major
-        pairs = [(p, q) for p in range(m) for q in (range(p + 1) if lower else range(m))]
-        P = np.array([p for p, _ in pairs])
-        Q = np.array([q for _, q in pairs])
-        npairs = len(pairs)
-        ne = T * npairs
-        # S in CSC form, built directly: column t (t + T, t + 2T) holds triangle t's
-        # entries, contiguous and in triangle order (duplicates are summed by the mat-vec).
-        # Temporaries are freed as soon as possible: on 1M triangles they dominate the
-        # memory of the whole step.
-        data = np.empty(3 * ne)
-        gxp, gxq, gyp, gyq = gx[:, P], gx[:, Q], gy[:, P], gy[:, Q]
-        np.multiply(gxp, gxq, out=data[:ne].reshape(T, npairs))
-        np.multiply(gyp, gyq, out=data[2 * ne:].reshape(T, npairs))
-        vxy = data[ne:2 * ne].reshape(T, npairs)
-        np.multiply(gxp, gyq, out=vxy)
-        vxy += gyp * gxq
-        del gxp, gxq, gyp, gyq, vxy, gx, gy
-        cp, cq = cols[:, P].ravel(), cols[:, Q].ravel()
-        del cols
-        if lower:
-            # CSC ordering of the lower triangle: key = col * n + row with row >= col
-            keys = np.minimum(cp, cq) * n + np.maximum(cp, cq)
-            mk = M.row >= M.col
-            mkeys = M.col[mk].astype(np.int64) * n + M.row[mk]
-            mv = M.data[mk]
-        else:
-            keys = cq * n + cp
-            mkeys = M.col.astype(np.int64) * n + M.row
-            mv = M.data
-        del cp, cq
-        ukeys = np.unique(np.concatenate((keys, mkeys)))
-        nnz = ukeys.size
-        idx_dtype = np.int32 if max(nnz, 3 * ne) < 2 ** 31 - 1 else np.int64
-        inv_loc = np.searchsorted(ukeys, keys).astype(idx_dtype)
-        del keys
-        inv_m = np.searchsorted(ukeys, mkeys)
-        indptr = np.arange(3 * T + 1, dtype=idx_dtype) * npairs
-        self.S = sp.csc_matrix((data, np.tile(inv_loc, 3), indptr), shape=(nnz, 3 * T))
-        del inv_loc
-        self.m_data = np.bincount(inv_m, weights=mv, minlength=nnz)
-        rows = (ukeys % n).astype(np.int32)
-        colsH = (ukeys // n).astype(np.int64)
-        indptr = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(np.bincount(colsH, minlength=n), out=indptr[1:])
-        self.H = sp.csc_matrix((self.m_data.copy(), rows, indptr.astype(np.int32)), shape=(n, n))
-        self.H.has_sorted_indices = True
-        self.T = T
-
-    def assemble(self, b00, b01, b11):
-        self.H.data[:] = self.S @ np.concatenate((b00, b01, b11)) + self.m_data
-        return self.H
-
-
-class _Cache:
-    """What a solve on one mesh can reuse: the pattern assembler and the factorisation
-    with its symbolic analysis.
-
-    It keeps references to the problem's ``M``, ``Gx``, ``Gy`` (no copies) to recognise
-    the same mesh again.
-    """
-
-    def __init__(self, problem: ProjectionProblem, factorization: str):
-        self.factorization = factorization
-        self.fac = _Factor(factorization)
-        self.asm = _HAssembler(problem, lower=self.fac.lower)
-        self.mats = (problem.M, problem.Gx, problem.Gy)
-
-    def matches(self, problem: ProjectionProblem, factorization: str) -> bool:
-        if factorization != self.factorization:
-            return False
-        for A, B in zip(self.mats, (problem.M, problem.Gx, problem.Gy)):
-            if A is B:
-                continue
-            A, B = sp.csr_matrix(A), sp.csr_matrix(B)
-            if (A.shape != B.shape or A.nnz != B.nnz or not np.array_equal(A.indptr, B.indptr)
-                    or not np.array_equal(A.indices, B.indices)
-                    or not np.array_equal(A.data, B.data)):
-                return False
-        return True
-
-
-class _Factor:
-    """SPD factorisation of H with a fixed pattern: CHOLMOD if possible, else SuperLU."""
-
-    def __init__(self, backend: str = "auto"):
-        if backend == "auto":
-            backend = "cholmod" if cholmod_available() else "superlu"
-        if backend not in ("cholmod", "superlu"):
-            raise ValueError(f"unknown factorisation backend {backend!r}")
-        self.backend = backend
-        self.lower = backend == "cholmod"
-        self._f = None
-        self.time = 0.0
-
-    def __getstate__(self):
-        # the numeric factor (a CHOLMOD / SuperLU object) is not picklable; drop it
-        d = dict(self.__dict__)
-        d["_f"] = None
-        return d
-
-    def factor(self, H, shift: float = 0.0):
-        """Factorise ``H + shift I`` (H in the pattern of the first call)."""
-        t0 = time.perf_counter()
-        with flush_subnormals():
-            if self.backend == "cholmod":
-                from sksparse import cholmod
-                if self._f is None:
-                    self._f = cholmod.analyze(H, mode="supernodal", ordering_method="metis")
-                self._f.cholesky_inplace(H, beta=shift)
-            else:
-                from scipy.sparse.linalg import splu
-                if shift:
-                    H = H + shift * sp.eye(H.shape[0], format="csc")
-                self._f = splu(H, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                               options=dict(SymmetricMode=True))
-        self.time += time.perf_counter() - t0
-
-    def solve(self, rhs):
-        t0 = time.perf_counter()
-        with flush_subnormals():
-            out = self._f(rhs) if self.backend == "cholmod" else self._f.solve(rhs)
-        self.time += time.perf_counter() - t0
-        return out
-
 
 # --- second-order cone algebra, vectorised over triangles --------------------------------
 # Cone vectors are stored as arrays of shape (3, T): row 0 the scalar part, rows 1-2 the
@@ -502,7 +289,7 @@ def _jdiv(lam, r, lnrm):
 def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int = 80,
               warm=None, factorization: str = "auto", step_fraction: float = 0.99,
               refine_below: float = 1e-6, gap_factor: float = 0.1,
-              correctors: int = 2, warm_start: bool = False,
+              correctors: int = 2, centrality: int = 0, warm_start: bool = False,
               verbose: bool = False) -> ProjectionSolution:
     """Solve the projection step with a structure-exploiting primal-dual interior-point method.
 
@@ -560,6 +347,12 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
         Extra correctors per iteration (each one more solve with the same factorisation):
         the second-order term is recomputed from the corrected direction and kept while it
         lengthens the step.  2 saves about a fifth of the iterations on the disk benchmark.
+    centrality : int, optional
+        Centrality correctors per iteration (Gondzio): the complementarity of a trial
+        step 1.5 times longer is aimed, eigenvalue by eigenvalue of each cone, at the
+        band ``[0.1, 10] sigma mu``; each is one more solve with the same factorisation,
+        kept while it lengthens the step.  2 cut the iterations per step by 15-20% on the
+        disc (16.2 -> 13.8 at 65k triangles) and the walled bin (32.7 -> 27.0 at 16k).
     refine_below : float, optional
         Iterative refinement of the Newton steps is switched on when, with the relative gap
         below this, the dual or primal residual above ``tol`` stops decreasing.
@@ -592,7 +385,7 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     of the optimal multiplier set, so two of them agree on ``lam`` only as both tolerances go
     to zero.
     """
-    _check_problem(problem)
+    check_problem(problem)
     t_start = time.perf_counter()
     n, T = problem.n, problem.ntri
     area = np.asarray(problem.area, dtype=float)
@@ -604,19 +397,11 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
         x0, lam0 = np.zeros(n), np.zeros((T, 2))
         res = {"primal": 0.0, "dual": 0.0, "gap": 0.0, "status": "solved",
                "backend": "none", "solves": 0, "time": time.perf_counter() - t_start}
-        res.update(_kkt_residuals(problem, x0, lam0))
+        res.update(kkt_residuals(problem, x0, lam0))
         return ProjectionSolution(x=x0, lam=lam0, iterations=0, linear_solves=0,
                                   residuals=res, state={"x": x0, "backend": "none"})
     t0 = time.perf_counter()
-    # reuse the pattern and the symbolic factorisation of a previous solve on the same mesh
-    cache = None
-    if warm is not None:
-        wstate = warm if isinstance(warm, dict) else getattr(warm, "state", {})
-        cache = wstate.get("cache") if isinstance(wstate, dict) else None
-        if not (isinstance(cache, _Cache) and cache.matches(problem, factorization)):
-            cache = None
-    if cache is None:
-        cache = _Cache(problem, factorization)
+    cache = NewtonCache.reuse(problem, warm, factorization)
     fac, asm = cache.fac, cache.asm
     # the transposes are views (CSC), not copies: on 1M triangles each copy of the
     # gradient operators costs about 80 MB
@@ -794,6 +579,29 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
             dx, dst, dzt = d2
             amax = a2max
             rc = rc2
+        for _ in range(centrality):
+            # centrality corrector (Gondzio): aim the complementarity of a longer trial
+            # step at the band [0.1, 10] sigma mu, eigenvalue by eigenvalue of each cone
+            if amax >= 1.0 / step_fraction:
+                break
+            at = min(1.0, 1.5 * amax)
+            v = _jprod(lam + at * dst, lam + at * dzt)
+            nv = np.hypot(v[1], v[2])
+            lo, hi = 0.1 * sigma * mu, 10.0 * sigma * mu
+            d1 = np.maximum(np.clip(v[0] + nv, lo, hi) - (v[0] + nv), -hi)
+            d2 = np.maximum(np.clip(v[0] - nv, lo, hi) - (v[0] - nv), -hi)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                u1 = np.where(nv > 0, v[1] / nv, 1.0)
+                u2 = np.where(nv > 0, v[2] / nv, 0.0)
+            half = 0.5 * (d1 - d2)
+            corr = np.array((0.5 * (d1 + d2), half * u1, half * u2))
+            cx, cs, cz = reduced(np.zeros(n), np.zeros((3, T)), corr)
+            a2max = W.max_step(dst + cs, dzt + cz)
+            if not a2max > 1.01 * amax:
+                break
+            dx, dst, dzt = dx + cx, dst + cs, dzt + cz
+            amax = a2max
+            rc = rc + corr
         if refine:
             # only the direction actually taken is refined
             dx, dst, dzt = refined(-rx, -rz, rc, dx, dst, dzt)
@@ -812,7 +620,7 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
                  "time_factor": fac.time, "time_assemble": t_asm, "time_setup": t_setup,
                  "status": status}
     if np.all(np.isfinite(x)) and np.all(np.isfinite(lam_out)):
-        residuals.update(_kkt_residuals(problem, x, lam_out))
+        residuals.update(kkt_residuals(problem, x, lam_out))
     if status != "solved":
         worst = float(max(pres, dres, gap_rel))
         raise ConvergenceError(

@@ -102,3 +102,33 @@ class ProjectionSolution:
     linear_solves: int
     residuals: dict = field(default_factory=dict)
     state: dict = field(default_factory=dict)
+
+
+def kkt_residuals(problem: ProjectionProblem, x: np.ndarray, lam: np.ndarray) -> dict:
+    """Problem-level residuals of a candidate solution, all relative: ``stationarity``
+    ``|M x - b + G^T A lam| / max(|b|, |M x|)``, ``slope_violation``
+    ``max_T (|g_T| - k_T) / k_T`` (0 if admissible) and ``complementarity``
+    ``|sum_T a_T mu_T (k_T - |g_T|)| / sum_T a_T mu_T k_T``."""
+    g = problem.gradients(x)
+    r = problem.stationarity_residual(x, lam)
+    scale = max(np.linalg.norm(problem.b), np.linalg.norm(problem.M @ x), 1e-300)
+    gn = np.hypot(g[:, 0], g[:, 1])
+    mu = np.hypot(lam[:, 0], lam[:, 1])
+    viol = float(np.max((gn - problem.k) / problem.k, initial=0.0))
+    # complementarity: area-weighted mu_T (k_T - |g_T|), relative to sum area mu k
+    comp_scale = max(float(np.sum(problem.area * mu * problem.k)), 1e-300)
+    comp = float(abs(np.sum(problem.area * mu * (problem.k - gn)))) / comp_scale
+    return {"stationarity": float(np.linalg.norm(r) / scale),
+            "slope_violation": max(viol, 0.0),
+            "complementarity": comp}
+
+
+def check_problem(problem: ProjectionProblem) -> None:
+    """Raise ``ValueError`` for inconsistent shapes or non-positive areas or slopes."""
+    n, T = problem.n, problem.ntri
+    if problem.Gx.shape != (T, n) or problem.Gy.shape != (T, n):
+        raise ValueError("Gx, Gy must have shape (T, n)")
+    if problem.c.shape != (T, 2) or problem.k.shape != (T,) or problem.b.shape != (n,):
+        raise ValueError("inconsistent problem shapes")
+    if np.any(problem.area <= 0) or np.any(problem.k <= 0):
+        raise ValueError("areas and slopes k must be positive")

@@ -35,7 +35,7 @@ from .stepping import KEEP, Event, Progress, time_grid, with_event_times
 
 #: Solver backends of the projection step.
 SOLVERS = ("auto", "ipm", "al", "clarabel", "alg2")
-DEFAULT_TOL = {"ipm": 1e-10, "clarabel": 1e-10, "al": 1e-9, "alg2": 1e-8}
+DEFAULT_TOL = {"ipm": 1e-10, "clarabel": 1e-10, "al": 1e-8, "alg2": 1e-8}
 
 #: Without CHOLMOD the interior point factorises with SuperLU, which the benchmark
 #: measured slower than Clarabel from about 30k nodes (65k triangles) up.
@@ -146,8 +146,8 @@ class VariationalModel:
         accurate per unit of work (README, "Solvers").
     tol : float, optional
         Solver tolerance (default 1e-10 for the interior-point solvers, whose error
-        in ``h`` behaves like the square root of the gap, 1e-9 for ``"al"`` and 1e-8
-        for ALG2).
+        in ``h`` behaves like the square root of the gap, and 1e-8 for ``"al"`` and
+        ALG2).
     solver_options : dict, optional
         Extra keyword arguments of the backend (e.g. ``r``, ``alpha``, ``max_iter``).
     mass : {"lumped", "consistent"}

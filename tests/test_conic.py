@@ -39,6 +39,17 @@ def test_ipm_agrees_with_clarabel(case, request, clarabel_refs):
     assert np.max(np.abs(div - div_ref)) <= 1e-6 * np.max(np.abs(div_ref))
 
 
+@pytest.mark.parametrize("case", CASES)
+def test_ipm_with_centrality_correctors_agrees_with_clarabel(case, request, clarabel_refs):
+    prob = request.getfixturevalue(case)
+    ref = clarabel_refs[case]
+    sol = solve_ipm(prob, centrality=2)
+    check_kkt(prob, sol)
+    assert np.max(np.abs(sol.x - ref.x)) <= 1e-6 * np.max(np.abs(ref.x))
+    # each corrector is one more solve with the iteration's factorisation
+    assert sol.residuals["solves"] >= 2 * sol.linear_solves
+
+
 def test_ipm_lam_agrees_with_clarabel(square_walls, clarabel_refs):
     """On this case both solvers reach the same multiplier to 1e-4 relative."""
     ref = clarabel_refs["square_walls"]
