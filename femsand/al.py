@@ -31,37 +31,29 @@ point's Newton matrix: it is assembled into the same fixed pattern and factorise
 CHOLMOD (symbolic analysis reused) or SuperLU.
 
 Warm starts are natural here (unlike for the interior point): the previous step's surface
-and multiplier are an excellent first guess on a growth run, and the penalty reached is
-carried over (path following in ``r``: it is raised tenfold whenever a multiplier update
-fails to reduce the constraint residual fourfold).
+and multiplier are the starting point on a growth run.  The penalty, however, restarts
+from :func:`default_al_penalty` at every step and follows its own path (raised tenfold
+whenever a multiplier update fails to reduce the constraint residual fourfold): carried
+over from the previous step, the large penalty reached there made the next step's line
+searches stall (150-250 Newton steps per step at 16k triangles, against 25-35).
 
-Measured performance (disc growth run of ``benchmarks/bench_conic.py``, 4k triangles, 20
-steps, each step compared with :func:`femsand.conic.solve_ipm` at ``tol=1e-10``; error =
-``max|x - x_ipm| / max|x_ipm|``):
-
-* ``tol=1e-6``: 110 Newton steps (factorisations) per step on average (max 170), about 680
-  line-search evaluations, 6.7x the interior point's time; error up to 4.6e-4 (first step),
-  1e-5 to 5e-5 later; slope violation up to 1.2e-5.
-* ``tol=1e-8``: 171 Newton steps per step (max 247), 9.3x the interior point's time; error
-  up to 2.1e-6, slope violation 1.4e-7.
-* ``tol=1e-9``: did not converge (stationarity stalls near 1e-9 at ``r`` ~ 4e4, the
-  conditioning limit of ``H``).
-
-So this solver does not reach the interior point's 1e-6 accuracy reliably, and the error
-in ``x`` is 100 to 1000 times the stopping tolerance, not of its order.  Two mechanisms
-were identified: (1) within one penalty problem the moving pile front (triangles that are
-inactive in the Newton model but become steep) cuts the line search to ``alpha`` ~ 0.05-0.2
-for tens of steps, with a few triangles joining the active set per step; full semismooth
-Newton steps (no line search) diverge; (2) the multiplier updates converge sublinearly
-(the dual is degenerate, about two triangles per node, and the cones are not polyhedral).
-Variants tried and rejected (same measurements): smoothing ``s_eps(|y| - k)^2`` with
-eps- and r-continuation (removes (1) at eps ~ 1e-2 k, but every later decrease of eps or
-increase of r again cuts the steps to ``alpha`` ~ 1e-3); an equality active-set polish with
-frozen normals (inconsistent for a wrong front, diverges); a primal log-barrier path
-following (about 30 Newton steps per step on the disc at 4k and 16k triangles, error
-below 1e-6 after the first step, but it jams at the fraction-to-boundary rule and breaks
-down on the walled bin case).  The interior point (12-16 factorisations, cold started)
-remains the recommended projection solver; use this one with ``tol <= 1e-8`` and check.
+Measured (cone growth on the open disc, steps compared with :func:`femsand.conic.solve_ipm`
+at ``tol=1e-10``, error ``max|h - h_ipm| / max h_ipm``, default ``tol=1e-8``): 40-98 Newton
+steps (factorisations) per step at 4k triangles, 25-35 at 16k after a first step of 115,
+73-92 at 65k (first step 275), against 12-17 for the interior point; 2-4x its time; error
+7.5e-7, 1.2e-6 and 6.3e-6.  On the walled bin it needs 80-160 Newton steps per step.  The
+error in ``x`` is 100 to 1000 times the stopping tolerance, and ``tol=1e-9`` is often not
+reached.  Two mechanisms limit it: (1) within one penalty problem the moving pile front
+(triangles inactive in the Newton model that become steep) cuts the line search to
+``alpha`` ~ 0.05-0.2 for tens of steps, a few triangles joining the active set per step
+(full semismooth Newton steps, without line search, diverge); (2) the multiplier updates
+converge sublinearly (the dual is degenerate, about two triangles per node, and the cones
+are not polyhedral).  Variants tried and rejected: smoothing ``s_eps(|y| - k)^2`` with eps-
+and r-continuation (removes (1) at eps ~ 1e-2 k, but every later decrease of eps or increase
+of r again cuts the steps to ``alpha`` ~ 1e-3); an equality active-set polish with frozen
+normals (diverges when the front is wrong); a primal log-barrier path following (about 30
+Newton steps per step on the disc, but it jams at the fraction-to-boundary rule and breaks
+down on the walled bin).  The interior point remains the recommended projection solver.
 """
 
 from __future__ import annotations
@@ -162,7 +154,8 @@ def _line_search(pen, y0x, y0y, gdx, gdy, c1, c2, max_eval=30, rtol=1e-2):
 
 def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 500,
              penalty: float | None = None, warm=None, factorization: str = "auto",
-             inner_ratio: float = 0.1, penalty_growth: float = 10.0, verbose: bool = False) -> ProjectionSolution:
+             inner_ratio: float = 0.1, penalty_growth: float = 10.0,
+             verbose: bool = False) -> ProjectionSolution:
     r"""Solve the projection step by an augmented Lagrangian with semismooth Newton steps.
 
     Minimises :math:`\tfrac12 x^T M x - b^T x` subject to :math:`|g_T(x)| \le k_T` on every
@@ -185,16 +178,19 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 5
     max_iter : int, optional
         Maximum number of Newton steps (factorisations).
     penalty : float, optional
-        Initial penalty ``r``; default :func:`default_al_penalty` (or the penalty reached
-        in the previous step, when ``warm`` carries one).
+        Initial penalty ``r``; default :func:`default_al_penalty`.
     warm : ProjectionSolution or dict, optional
         A previous solution or its ``state``: ``x`` and ``lam`` are the starting point,
-        ``penalty`` the starting penalty, and ``cache`` (same mesh) the sparsity pattern and
-        symbolic factorisation.
+        and ``cache`` (same mesh) the sparsity pattern and symbolic factorisation.
+        Without ``x`` the start is the unconstrained minimiser ``M^-1 b``.
     factorization : {"auto", "cholmod", "superlu"}, optional
         Sparse factorisation of ``H``.
     inner_ratio : float, optional
         Multiplier update once ``stationarity <= inner_ratio * constraint residual``.
+    penalty_growth : float, optional
+        Factor by which ``r`` grows when a multiplier update reduced the constraint
+        residual less than fourfold (at most ``1e8`` times the initial ``r``); ``1`` keeps
+        ``r`` fixed.
     verbose : bool, optional
         Print one line per Newton step.
 
@@ -205,7 +201,7 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 5
         (factorisations), ``residuals`` (``primal``, ``dual``, ``penalty``,
         ``multiplier_updates``, ``line_search_evaluations``, the problem-level
         ``stationarity``, ``slope_violation``, ``complementarity`` and timings) and
-        ``state`` (``x``, ``lam``, ``penalty``, ``cache``).
+        ``state`` (``x``, ``lam``, ``cache``).
 
     Raises
     ------
@@ -229,7 +225,7 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 5
     fac.time = 0.0
     t_setup = time.perf_counter() - t_start
 
-    r = penalty if penalty is not None else wstate.get("penalty")
+    r = penalty
     r = float(r) if r is not None else default_al_penalty(problem)
     if not (np.isfinite(r) and r > 0):
         raise ValueError(f"augmented-Lagrangian penalty must be > 0, got {r!r}")
@@ -316,5 +312,5 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 5
     return ProjectionSolution(x=x, lam=lam_out, iterations=iters,
                               linear_solves=iters + int(cold),
                               residuals=residuals,
-                              state={"x": x, "lam": lam_out, "penalty": r, "cache": cache,
+                              state={"x": x, "lam": lam_out, "cache": cache,
                                      "backend": fac.backend, "history": hist})
