@@ -321,7 +321,8 @@ def main(argv=None):
                  f"{res.linear_solves.mean():6.1f} {ss.sum():8.2f} | {err:10.1e} {err2:10.1e} "
                  f"{ratio:>8s} {load:5.2f}")
             summary[(case, level, label)] = dict(mean=ss.mean(), it=res.iterations.mean(),
-                                              total=ss.sum(), err=err)
+                                              total=ss.sum(), err=err,
+                                              its=[int(i) for i in res.iterations])
         rr = ref["res"]
         emit(f"{case:4s} {dom.ntriangles:7d} {dom.nnodes:6d} {nst:5d} {'ref':>16s} | "
              f"{rr.step_seconds.mean():7.3f} {rr.step_seconds.max():7.3f} "
@@ -393,14 +394,18 @@ def main(argv=None):
     print("\n" + "=" * 30 + " BLAS " + "=" * 30)
     for ln in blas_report(args.threads):
         print(ln)
+    print("\niterations per step of every run (growth over the steps common to all sizes):")
     for case in cases:
         for label in solvers:
             lv = [s for s in sizes if (case, s, label) in summary]
+            for s_ in lv:
+                print(f"  {case} {s_} {label}: {summary[(case, s_, label)]['its']}")
             if len(lv) >= 2:
-                a = summary[(case, lv[0], label)]["it"]
-                b = summary[(case, lv[-1], label)]["it"]
-                print(f"{case}: {label} iterations/step {lv[0]} {a:.1f} -> {lv[-1]} {b:.1f} "
-                      f"(x{b / a:.2f})")
+                n = min(len(summary[(case, s_, label)]["its"]) for s_ in lv)
+                a = np.mean(summary[(case, lv[0], label)]["its"][:n])
+                b = np.mean(summary[(case, lv[-1], label)]["its"][:n])
+                print(f"{case}: {label} iterations/step over the first {n} steps: {lv[0]} "
+                      f"{a:.1f} -> {lv[-1]} {b:.1f} (x{b / a:.2f})")
     print(f"load average at end: {os.getloadavg()}; total wall {time.perf_counter() - t_all:.0f} s")
     return summary
 

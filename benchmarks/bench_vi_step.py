@@ -4,7 +4,7 @@ A cone grows under a unit point source on an open unit disk (the demo problem) f
 ``--steps`` steps up to the time its foot reaches r = 0.9.  Every solver runs the same
 steps in the same process; the table also gives the max difference to Clarabel.
 
-    python benchmarks/bench_vi_step.py --h 0.04 0.02 --steps 5 --solvers ipm clarabel alg2
+    python benchmarks/bench_vi_step.py --h 0.04 0.02 --steps 5 --solvers ipm al clarabel alg2
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--h", type=float, nargs="+", default=[0.04, 0.02])
     ap.add_argument("--steps", type=int, default=5)
-    ap.add_argument("--solvers", nargs="+", default=["ipm", "clarabel", "alg2"])
+    ap.add_argument("--solvers", nargs="+", default=["ipm", "al", "clarabel", "alg2"])
     ap.add_argument("--alg2-tol", type=float, default=1e-8)
     ap.add_argument("--threads", type=int, default=1, help="BLAS threads (default 1)")
     a = ap.parse_args()

@@ -225,8 +225,7 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 5
     fac.time = 0.0
     t_setup = time.perf_counter() - t_start
 
-    r = penalty
-    r = float(r) if r is not None else default_al_penalty(problem)
+    r = float(penalty) if penalty is not None else default_al_penalty(problem)
     if not (np.isfinite(r) and r > 0):
         raise ValueError(f"augmented-Lagrangian penalty must be > 0, got {r!r}")
     r_max = 1e8 * r if penalty_growth > 1 else r

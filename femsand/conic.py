@@ -182,15 +182,8 @@ class _NT:
         self.q = 1.0 / (1.0 + self.w0)
         self.eta = np.sqrt(ns / nz)
         self.ieta = 1.0 / self.eta
-        self.e2 = self.ieta * self.ieta
         self.lam = self.w(z)                      # lambda = W z = W^-1 s
         self.lnrm = np.sqrt(ns * nz)              # sqrt(lambda^T J lambda)
-        # lambda normalised to the unit hyperboloid, for max_step
-        self.il = 1.0 / self.lnrm
-        self.l0 = self.lam[0] * self.il
-        self.lx = self.lam[1] * self.il
-        self.ly = self.lam[2] * self.il
-        self.ql = 1.0 / (1.0 + self.l0)
 
     def w(self, v):
         d = self.wx * v[1] + self.wy * v[2]
@@ -215,7 +208,8 @@ class _NT:
         np.subtract(v[1], out[1], out=out[1])
         np.multiply(d, self.wy, out=out[2])
         np.subtract(v[2], out[2], out=out[2])
-        out *= self.e2
+        out *= self.ieta
+        out *= self.ieta
         return out
 
     def winv(self, v):
@@ -234,25 +228,30 @@ class _NT:
 
     def max_step(self, *ds):
         """Largest alpha with lambda + alpha d in every cone, for each d (inf if none)."""
+        # lambda normalised to the unit hyperboloid (computed here, not stored: on 1M
+        # triangles every stored per-triangle array costs 9 MB)
+        il = 1.0 / self.lnrm
+        l0, lx, ly = self.lam[0] * il, self.lam[1] * il, self.lam[2] * il
+        ql = 1.0 / (1.0 + l0)
         m = 0.0
         for d in ds:
             # Lorentz boost taking lambda/|lambda|_J to e applied to d: e + alpha rho must
             # stay in the cone, i.e. alpha (|rho_1| - rho_0) <= 1
-            dd = self.lx * d[1] + self.ly * d[2]
-            rho0 = self.l0 * d[0]
+            dd = lx * d[1] + ly * d[2]
+            rho0 = l0 * d[0]
             rho0 -= dd
-            t = dd * self.ql
+            t = dd * ql
             t -= d[0]
-            r1 = t * self.lx
+            r1 = t * lx
             r1 += d[1]
-            r2 = t * self.ly
+            r2 = t * ly
             r2 += d[2]
             r1 *= r1
             r2 *= r2
             r1 += r2
             np.sqrt(r1, out=r1)
             r1 -= rho0
-            r1 *= self.il
+            r1 *= il
             m = max(m, float(r1.max(initial=0.0)))
         return 1.0 / m if m > 0 else np.inf
 
@@ -543,6 +542,7 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
                 if it == refine or nrm <= 1e-15:
                     break
                 cx, cs, cz = reduced(e1, e2, e3)
+                del e1, e2, e3
                 dx, dst, dzt = dx + cx, dst + cs, dzt + cz
             return dx, dst, dzt
 
@@ -610,8 +610,8 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
         if verbose:
             print(f"      alpha_aff {aa:.3f} sigma {sigma:.2e} alpha {alpha:.3f}")
         x = x + alpha * dx
-        s = s + alpha * W.w(dst)
-        z = z + alpha * W.winv(dzt)
+        s += alpha * W.w(dst)
+        z += alpha * W.winv(dzt)
 
     lam_out = -z[1:].T.copy()
     elapsed = time.perf_counter() - t_start
