@@ -44,8 +44,9 @@ SUPERLU_IPM_LIMIT = 30_000
 
 def auto_solver(nnodes: int) -> str:
     """The backend ``solver="auto"`` picks: the structure-exploiting interior point
-    ``"ipm"`` (fastest in benchmarks/bench_conic.py, 1.1-4.4x Clarabel from 4k to 262k
-    triangles with CHOLMOD), or Clarabel on large meshes when CHOLMOD is missing."""
+    ``"ipm"`` (fastest in benchmarks/bench_conic.py: 1.3-4.1x Clarabel from 4k to 262k
+    triangles with CHOLMOD, 2-5x the augmented Lagrangian ``"al"``), or Clarabel on large
+    meshes when CHOLMOD is missing."""
     from .conic import cholmod_available
 
     return "ipm" if cholmod_available() or nnodes <= SUPERLU_IPM_LIMIT else "clarabel"
