@@ -211,11 +211,8 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 5
     check_problem(problem)
     t_start = time.perf_counter()
     n, T = problem.n, problem.ntri
-    area = np.asarray(problem.area, dtype=float)
-    kk = np.asarray(problem.k, dtype=float)
-    M = sp.csr_matrix(problem.M)
-    b = np.asarray(problem.b, dtype=float)
-    Gx, Gy = sp.csr_matrix(problem.Gx), sp.csr_matrix(problem.Gy)
+    area, kk, M, b = problem.area, problem.k, problem.M, problem.b
+    Gx, Gy = problem.Gx, problem.Gy
     GxT, GyT = Gx.T, Gy.T          # views, not copies
     cx, cy = problem.c[:, 0], problem.c[:, 1]
 

@@ -89,9 +89,9 @@ def solve_clarabel(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: 
 
     check_problem(problem)
     n, T = problem.n, problem.ntri
-    area = np.asarray(problem.area, dtype=float)
+    area = problem.area
     P = sp.triu(problem.M, format="csc")
-    q = -np.asarray(problem.b, dtype=float)
+    q = -problem.b
 
     # Constraint A x + s = h, s in Q^3 per triangle, rows (3T, 3T+1, 3T+2):
     #   s_0 = area k,  s_1 = area (Gx x + cx),  s_2 = area (Gy x + cy)
@@ -387,10 +387,7 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     check_problem(problem)
     t_start = time.perf_counter()
     n, T = problem.n, problem.ntri
-    area = np.asarray(problem.area, dtype=float)
-    kk = np.asarray(problem.k, dtype=float)
-    M = sp.csr_matrix(problem.M)
-    b = np.asarray(problem.b, dtype=float)
+    area, kk, M, b = problem.area, problem.k, problem.M, problem.b
     if not np.any(b) and np.all(np.hypot(problem.c[:, 0], problem.c[:, 1]) <= kk):
         # nothing to move and x = 0 admissible: it is the minimiser (no relative gap exists)
         x0, lam0 = np.zeros(n), np.zeros((T, 2))
@@ -404,7 +401,7 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     fac, asm = cache.fac, cache.asm
     # the transposes are views (CSC), not copies: on 1M triangles each copy of the
     # gradient operators costs about 80 MB
-    Gx, Gy = sp.csr_matrix(problem.Gx), sp.csr_matrix(problem.Gy)
+    Gx, Gy = problem.Gx, problem.Gy
     GxT, GyT = Gx.T, Gy.T
     fac.time = 0.0
     t_setup = time.perf_counter() - t0

@@ -34,6 +34,9 @@ import scipy.sparse as sp
 class ProjectionProblem:
     """Data of one projection step (free degrees of freedom only).
 
+    The operators are stored as CSR matrices and the vectors as float arrays, whatever
+    was passed.
+
     Attributes
     ----------
     M : scipy.sparse.csr_matrix, shape (n, n)
@@ -57,6 +60,18 @@ class ProjectionProblem:
     c: np.ndarray
     area: np.ndarray
     k: np.ndarray
+
+    def __post_init__(self):
+        # one representation for every backend: CSR operators, float arrays (objects
+        # already in that form are kept, so a solver's cache recognises them by identity)
+        for name in ("M", "Gx", "Gy"):
+            A = getattr(self, name)
+            if not (sp.issparse(A) and A.format == "csr"):
+                setattr(self, name, sp.csr_matrix(A))
+        for name in ("b", "c", "area", "k"):
+            v = getattr(self, name)
+            if not (isinstance(v, np.ndarray) and v.dtype == np.float64):
+                setattr(self, name, np.asarray(v, dtype=float))
 
     @property
     def n(self) -> int:
