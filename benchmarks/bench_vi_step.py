@@ -44,7 +44,9 @@ def main() -> None:
     ap.add_argument("--h", type=float, nargs="+", default=[0.04, 0.02])
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--solvers", nargs="+", default=["ipm", "al", "clarabel", "alg2"])
-    ap.add_argument("--alg2-tol", type=float, default=1e-8)
+    ap.add_argument("--alg2-tol", type=float, default=1e-6,
+                    help="ALG2 tolerance (at 1e-8 it misses it within 50000 iterations on the "
+                         "4652-triangle mesh)")
     ap.add_argument("--threads", type=int, default=1, help="BLAS threads (default 1)")
     a = ap.parse_args()
     with threadpool_limits(a.threads):
