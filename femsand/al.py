@@ -65,7 +65,8 @@ import scipy.sparse as sp
 
 from .errors import ConvergenceError
 from .newton import NewtonCache
-from .projection import ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals
+from .projection import (ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals,
+                         warm_state)
 
 __all__ = ["solve_al", "default_al_penalty"]
 
@@ -216,7 +217,7 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 5
     GxT, GyT = Gx.T, Gy.T          # views, not copies
     cx, cy = problem.c[:, 0], problem.c[:, 1]
 
-    wstate = warm if isinstance(warm, dict) else getattr(warm, "state", None) or {}
+    wstate = warm_state(warm)
     cache = NewtonCache.reuse(problem, warm, factorization)
     fac, asm = cache.fac, cache.asm
     fac.time = 0.0

@@ -33,7 +33,8 @@ import scipy.sparse as sp
 
 from .errors import ConvergenceError
 from .newton import NewtonCache, cholmod_available
-from .projection import ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals
+from .projection import (ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals,
+                         warm_state)
 
 __all__ = ["solve_clarabel", "solve_ipm", "cholmod_available"]
 
@@ -185,9 +186,15 @@ class _NT:
         self.lam = self.w(z)                      # lambda = W z = W^-1 s
         self.lnrm = np.sqrt(ns * nz)              # sqrt(lambda^T J lambda)
 
-    def w(self, v):
+    def _apply(self, v, sign, scale):
+        """``W v`` (sign +1, scale eta) or ``W^-1 v`` (sign -1, scale 1/eta): the inverse
+        of the NT scaling is the same matrix with ``w1 -> -w1`` and ``eta -> 1/eta``."""
         d = self.wx * v[1] + self.wy * v[2]
+        if sign < 0:
+            d = -d
         t = v[0] + d * self.q
+        if sign < 0:
+            t = -t
         out = np.empty_like(v)
         np.multiply(self.w0, v[0], out=out[0])
         out[0] += d
@@ -195,8 +202,14 @@ class _NT:
         out[1] += v[1]
         np.multiply(t, self.wy, out=out[2])
         out[2] += v[2]
-        out *= self.eta
+        out *= scale
         return out
+
+    def w(self, v):
+        return self._apply(v, 1, self.eta)
+
+    def winv(self, v):
+        return self._apply(v, -1, self.ieta)
 
     def winv2(self, v):
         """W^-2 v = eta^-2 (2 (Jw)(Jw)^T - J) v."""
@@ -209,20 +222,6 @@ class _NT:
         np.multiply(d, self.wy, out=out[2])
         np.subtract(v[2], out[2], out=out[2])
         out *= self.ieta
-        out *= self.ieta
-        return out
-
-    def winv(self, v):
-        d = self.wx * v[1] + self.wy * v[2]
-        t = d * self.q
-        t -= v[0]
-        out = np.empty_like(v)
-        np.multiply(self.w0, v[0], out=out[0])
-        out[0] -= d
-        np.multiply(t, self.wx, out=out[1])
-        out[1] += v[1]
-        np.multiply(t, self.wy, out=out[2])
-        out[2] += v[2]
         out *= self.ieta
         return out
 
@@ -435,8 +434,8 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     nfact = 0
     nsolve = 0
     x = None
-    if warm is not None and warm_start:
-        wx_ = warm.get("x") if isinstance(warm, dict) else getattr(warm, "x", None)
+    if warm_start:
+        wx_ = warm_state(warm).get("x")
         if wx_ is not None and np.shape(wx_) == (n,):
             x = np.array(wx_, dtype=float)
     if x is None:

@@ -23,7 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .linalg import flush_subnormals
-from .projection import ProjectionProblem
+from .projection import ProjectionProblem, warm_state
 
 __all__ = ["cholmod_available", "HAssembler", "Factor", "NewtonCache"]
 
@@ -157,8 +157,7 @@ class NewtonCache:
     def reuse(cls, problem: ProjectionProblem, warm, factorization: str) -> "NewtonCache":
         """The cache in ``warm`` (a solution or its state) if it fits ``problem``, else a
         new one."""
-        state = warm if isinstance(warm, dict) else getattr(warm, "state", None)
-        cache = state.get("cache") if isinstance(state, dict) else None
+        cache = warm_state(warm).get("cache")
         if isinstance(cache, cls) and cache.matches(problem, factorization):
             return cache
         return cls(problem, factorization)

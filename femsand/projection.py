@@ -91,6 +91,15 @@ class ProjectionProblem:
                 + self.Gy.T @ (self.area * lam[:, 1]))
 
 
+def warm_state(warm) -> dict:
+    """The solver state of a warm start given as a :class:`ProjectionSolution`, its
+    ``state`` dict or ``None`` (then an empty dict)."""
+    if isinstance(warm, dict):
+        return warm
+    state = getattr(warm, "state", None)
+    return state if isinstance(state, dict) else {}
+
+
 @dataclass
 class ProjectionSolution:
     """Result of one projection solve.

@@ -25,6 +25,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import diagnostics
+from .al import solve_al
+from .alg2 import solve_alg2
+from .conic import cholmod_available, solve_clarabel, solve_ipm
 from .domain import Domain
 from .errors import ConvergenceError, InputError
 from .fem import P1Space, p1_space
@@ -33,8 +36,9 @@ from .projection import ProjectionProblem, ProjectionSolution
 from .sources import SourceLike, as_source, nodal_field, triangle_field
 from .stepping import KEEP, Event, Progress, time_grid, with_event_times
 
-#: Solver backends of the projection step.
+#: Solver backends of the projection step, their functions and default tolerances.
 SOLVERS = ("auto", "ipm", "al", "clarabel", "alg2")
+BACKENDS = {"ipm": solve_ipm, "clarabel": solve_clarabel, "al": solve_al, "alg2": solve_alg2}
 DEFAULT_TOL = {"ipm": 1e-10, "clarabel": 1e-10, "al": 1e-8, "alg2": 1e-8}
 
 #: Without CHOLMOD the interior point factorises with SuperLU, which the benchmark
@@ -47,8 +51,6 @@ def auto_solver(nnodes: int) -> str:
     ``"ipm"`` (fastest in benchmarks/bench_conic.py: 1.3-4.1x Clarabel from 4k to 262k
     triangles with CHOLMOD, 2-5x the augmented Lagrangian ``"al"``), or Clarabel on large
     meshes when CHOLMOD is missing."""
-    from .conic import cholmod_available
-
     return "ipm" if cholmod_available() or nnodes <= SUPERLU_IPM_LIMIT else "clarabel"
 
 
@@ -253,16 +255,7 @@ class VariationalModel:
         return self._step_load[1]
 
     def _solve(self, problem: ProjectionProblem, warm: dict | None) -> ProjectionSolution:
-        opts = dict(self.solver_options)
-        if self.solver == "alg2":
-            from .alg2 import solve_alg2
-            return solve_alg2(problem, tol=self.tol, warm=warm, **opts)
-        if self.solver == "al":
-            from .al import solve_al
-            return solve_al(problem, tol=self.tol, warm=warm, **opts)
-        from . import conic
-        fn = conic.solve_ipm if self.solver == "ipm" else conic.solve_clarabel
-        return fn(problem, tol=self.tol, warm=warm, **opts)
+        return BACKENDS[self.solver](problem, tol=self.tol, warm=warm, **self.solver_options)
 
     def step(self, h: np.ndarray, t: float, dt: float, warm: dict | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, ProjectionSolution]:

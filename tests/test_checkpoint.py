@@ -25,25 +25,29 @@ def _model(solver="ipm"):
     return ns["model"], ns["kw"]
 
 
-@pytest.mark.parametrize("solver", ["ipm", "alg2"])
-def test_interrupt_and_resume_matches_uninterrupted_run(tmp_path, solver):
-    model, kw = _model(solver)
+def _interrupted_and_resumed(model, kw, t_stop, every, tmp_path, name):
+    """(uninterrupted run, run stopped by Ctrl-C after t_stop and resumed, its PVD entries)."""
     ref = model.run(**kw)
 
     def stop(t, *a):
-        if t > 0.45:
+        if t > t_stop:
             raise KeyboardInterrupt
 
-    ck = tmp_path / "state.npz"
+    ck, out = str(tmp_path / f"{name}.npz"), str(tmp_path / name)
     with pytest.raises(KeyboardInterrupt):
-        model.run(**kw, checkpoint=str(ck), checkpoint_every=3, callback=stop,
-                  output=str(tmp_path / "run"))
-    res = model.run(**kw, checkpoint=str(ck), resume=str(ck), output=str(tmp_path / "run"))
+        model.run(**kw, checkpoint=ck, checkpoint_every=every, callback=stop, output=out)
+    res = model.run(**kw, checkpoint=ck, resume=ck, output=out)
+    return ref, res, read_pvd(tmp_path / f"{name}.pvd")
+
+
+@pytest.mark.parametrize("solver", ["ipm", "alg2"])
+def test_interrupt_and_resume_matches_uninterrupted_run(tmp_path, solver):
+    model, kw = _model(solver)
+    ref, res, entries = _interrupted_and_resumed(model, kw, 0.45, 3, tmp_path, "run")
     np.testing.assert_allclose(res.h, ref.h, rtol=0, atol=1e-12)
     np.testing.assert_allclose(res.flux, ref.flux, rtol=0, atol=1e-12)
     np.testing.assert_allclose(res.volume, ref.volume, rtol=0, atol=1e-12)
     np.testing.assert_allclose(res.outflow, ref.outflow, rtol=0, atol=1e-12)
-    entries = read_pvd(tmp_path / "run.pvd")
     np.testing.assert_allclose([t for t, _ in entries], ref.times)
     assert len({str(p) for _, p in entries}) == len(entries)
 
@@ -99,24 +103,13 @@ def test_bcre_interrupt_and_resume_matches_uninterrupted_run(tmp_path, dt):
     model = fs.BCREModel(dom, k=1.0, nu=0.2, lam=0.02,
                          source=fs.DiskSource((0.0, 0.0), 0.15, 0.5))
     kw = dict(t_end=0.3, dt=dt, save_at=[0.15])
-    ref = model.run(**kw)
-
-    def stop(t, *a):
-        if t > 0.17:
-            raise KeyboardInterrupt
-
-    ck = tmp_path / "b.npz"
-    with pytest.raises(KeyboardInterrupt):
-        model.run(**kw, checkpoint=str(ck), checkpoint_every=4, callback=stop,
-                  output=str(tmp_path / "b"))
-    res = model.run(**kw, checkpoint=str(ck), resume=str(ck), output=str(tmp_path / "b"))
+    ref, res, entries = _interrupted_and_resumed(model, kw, 0.17, 4, tmp_path, "b")
     np.testing.assert_allclose(res.times, ref.times, rtol=0, atol=1e-14)
     np.testing.assert_allclose(res.h, ref.h, rtol=0, atol=1e-12)
     np.testing.assert_allclose(res.m, ref.m, rtol=0, atol=1e-12)
     np.testing.assert_allclose(res.volume, ref.volume, rtol=0, atol=1e-12)
     assert res.accepted == ref.accepted and res.rejected == ref.rejected
     assert len(res.snapshots) == 1 and res.snapshots[0][0] == pytest.approx(0.15)
-    entries = read_pvd(tmp_path / "b.pvd")
     np.testing.assert_allclose([t for t, _ in entries], ref.times)
     hist = np.genfromtxt(tmp_path / "b.csv", delimiter=",", names=True)
     np.testing.assert_allclose(hist["time"], ref.times)
