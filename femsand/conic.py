@@ -14,7 +14,7 @@ shape (T, 2) with ``M x - b + G_x^T (A lam_x) + G_y^T (A lam_y) = 0``, ``A = dia
 * :func:`solve_ipm` is a structure-exploiting primal-dual interior-point method
   (Nesterov-Todd scaling, Mehrotra predictor-corrector) that eliminates the cone variables,
   so each Newton step solves one N x N SPD system ``M + G^T A W^-2 A G``; it factorises with
-  CHOLMOD (scikit-sparse) when importable and with SciPy otherwise.
+  CHOLMOD (cvxopt, a dependency, or scikit-sparse) when importable and with SciPy otherwise.
 
 Accuracy note: the error in ``x`` behaves like the square root of the duality gap.  With the
 defaults (``tol=1e-10``) the IPM drives its relative gap to 1e-11 and was measured within
@@ -309,7 +309,7 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
 
     (a 2x2 block per triangle) assembled vectorised into a sparsity pattern computed once and
     factorised once per iteration: CHOLMOD with a reused symbolic analysis when
-    ``scikit-sparse`` is importable, SuperLU in symmetric mode otherwise.  When the residuals
+    a binding (cvxopt or scikit-sparse) imports, SuperLU in symmetric mode otherwise.  When the residuals
     stall late in the iteration (H then spans many orders of magnitude), each step is refined
     on the full (unreduced) Newton system, which brings the dual residual back to rounding
     level.
@@ -337,7 +337,7 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
         4-5 more iterations than the cold start.
     warm_start : bool, optional
         Start from ``warm["x"]`` instead of ``x = 0``.
-    factorization : {"auto", "cholmod", "superlu"}, optional
+    factorization : {"auto", "cholmod", "cvxopt", "scikit-sparse", "superlu"}, optional
         Sparse factorisation of H.  "auto" takes CHOLMOD when available.
     step_fraction : float, optional
         Fraction of the step to the cone boundary taken.
@@ -612,7 +612,7 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     lam_out = -z[1:].T.copy()
     elapsed = time.perf_counter() - t_start
     residuals = {"primal": float(pres), "dual": float(dres), "gap": float(gap_rel),
-                 "backend": fac.backend, "solves": nsolve, "time": elapsed,
+                 "backend": fac.backend, "binding": fac.binding, "solves": nsolve, "time": elapsed,
                  "time_factor": fac.time, "time_assemble": t_asm, "time_setup": t_setup,
                  "status": status}
     if np.all(np.isfinite(x)) and np.all(np.isfinite(lam_out)):

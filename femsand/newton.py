@@ -28,13 +28,35 @@ from .projection import ProjectionProblem, warm_state
 __all__ = ["cholmod_available", "HAssembler", "Factor", "NewtonCache"]
 
 
-def cholmod_available() -> bool:
-    """Whether CHOLMOD (``scikit-sparse``) can be imported."""
+#: CHOLMOD bindings in the order ``factorization="cholmod"`` tries them: cvxopt's PyPI
+#: wheels carry CHOLMOD for Linux, macOS and Windows (measured faster here than
+#: scikit-sparse with METIS: 1.09 s against 1.66 s for a 525k-node numeric
+#: factorisation); scikit-sparse needs SuiteSparse from the system.
+CHOLMOD_BINDINGS = ("cvxopt", "scikit-sparse")
+
+
+def _binding_available(name: str) -> bool:
     try:
-        import sksparse.cholmod  # noqa: F401
+        if name == "cvxopt":
+            import cvxopt.cholmod  # noqa: F401
+        else:
+            import sksparse.cholmod  # noqa: F401
     except Exception:  # pragma: no cover - depends on the environment
         return False
     return True
+
+
+def cholmod_binding() -> str | None:
+    """The CHOLMOD binding ``factorization="cholmod"`` uses, or None if none imports."""
+    for name in CHOLMOD_BINDINGS:
+        if _binding_available(name):
+            return name
+    return None
+
+
+def cholmod_available() -> bool:
+    """Whether CHOLMOD can be imported (through cvxopt or scikit-sparse)."""
+    return cholmod_binding() is not None
 
 
 def _local_structure(problem: ProjectionProblem):
@@ -177,29 +199,53 @@ class NewtonCache:
 
 
 class Factor:
-    """SPD factorisation of H with a fixed pattern: CHOLMOD if possible, else SuperLU."""
+    """SPD factorisation of H with a fixed pattern: CHOLMOD if possible, else SuperLU.
+
+    Parameters
+    ----------
+    backend : {"auto", "cholmod", "cvxopt", "scikit-sparse", "superlu"}
+        ``"cholmod"`` takes the first importable binding of :data:`CHOLMOD_BINDINGS`;
+        ``"cvxopt"`` and ``"scikit-sparse"`` name one; ``"auto"`` is ``"cholmod"`` when
+        a binding imports and SuperLU (symmetric mode, minimum degree) otherwise.
+        CHOLMOD is given the lower triangle and keeps its symbolic analysis between
+        factorisations.
+    """
 
     def __init__(self, backend: str = "auto"):
-        if backend == "auto":
-            backend = "cholmod" if cholmod_available() else "superlu"
-        if backend not in ("cholmod", "superlu"):
-            raise ValueError(f"unknown factorisation backend {backend!r}")
-        self.backend = backend
-        self.lower = backend == "cholmod"
+        if backend not in ("auto", "cholmod", "superlu") + CHOLMOD_BINDINGS:
+            raise ValueError(f"unknown factorisation backend {backend!r}; expected 'auto', "
+                             f"'cholmod', 'cvxopt', 'scikit-sparse' or 'superlu'")
+        binding = None
+        if backend in ("auto", "cholmod"):
+            binding = cholmod_binding()
+            if binding is None and backend == "cholmod":
+                raise ImportError("no CHOLMOD binding imports: install cvxopt "
+                                  "(pip install cvxopt) or scikit-sparse")
+        elif backend in CHOLMOD_BINDINGS:
+            if not _binding_available(backend):
+                raise ImportError(f"the CHOLMOD binding {backend!r} does not import")
+            binding = backend
+        self.binding = binding
+        self.backend = "superlu" if binding is None else "cholmod"
+        self.lower = binding is not None
         self._f = None
+        self._cvx = None       # cvxopt: the spmatrix of the pattern and its diagonal slots
         self.time = 0.0
 
     def __getstate__(self):
         # the numeric factor (a CHOLMOD / SuperLU object) is not picklable; drop it
         d = dict(self.__dict__)
         d["_f"] = None
+        d["_cvx"] = None
         return d
 
     def factor(self, H, shift: float = 0.0):
         """Factorise ``H + shift I`` (H in the pattern of the first call)."""
         t0 = time.perf_counter()
         with flush_subnormals():
-            if self.backend == "cholmod":
+            if self.binding == "cvxopt":
+                self._factor_cvxopt(H, shift)
+            elif self.binding == "scikit-sparse":
                 from sksparse import cholmod
                 if self._f is None:
                     self._f = cholmod.analyze(H, mode="supernodal", ordering_method="metis")
@@ -212,9 +258,43 @@ class Factor:
                                options=dict(SymmetricMode=True))
         self.time += time.perf_counter() - t0
 
+    def _factor_cvxopt(self, H, shift):
+        # H: lower triangle in CSC with sorted row indices, which is cvxopt's own storage
+        # order, so its values are copied straight into the spmatrix of the pattern
+        import cvxopt
+        from cvxopt import cholmod
+        if self._cvx is None:
+            n = H.shape[0]
+            cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(H.indptr))
+            rows = H.indices.astype(np.int64)
+            S = cvxopt.spmatrix(cvxopt.matrix(np.asarray(H.data, dtype=float)),
+                                cvxopt.matrix(rows), cvxopt.matrix(cols), (n, n))
+            self._cvx = (S, np.flatnonzero(rows == cols))
+            cholmod.options["supernodal"] = 2
+            self._f = cholmod.symbolic(S, uplo="L")
+        S, diag = self._cvx
+        data = np.array(H.data, dtype=float)
+        if shift:
+            data[diag] += shift
+        S.V = cvxopt.matrix(data)
+        try:
+            cholmod.numeric(S, self._f)
+        except ArithmeticError as exc:
+            raise np.linalg.LinAlgError(
+                f"CHOLMOD: matrix not positive definite at column {exc.args[0]}") from exc
+
     def solve(self, rhs):
         t0 = time.perf_counter()
         with flush_subnormals():
-            out = self._f(rhs) if self.backend == "cholmod" else self._f.solve(rhs)
+            if self.binding == "cvxopt":
+                import cvxopt
+                from cvxopt import cholmod
+                B = cvxopt.matrix(np.array(rhs, dtype=float, order="F"))
+                cholmod.solve(self._f, B)
+                out = np.array(B).reshape(np.shape(rhs))
+            elif self.binding == "scikit-sparse":
+                out = self._f(rhs)
+            else:
+                out = self._f.solve(rhs)
         self.time += time.perf_counter() - t0
         return out

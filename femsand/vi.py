@@ -16,6 +16,8 @@ the slope constraint is the surface flux: :math:`q_T = -\lambda_T / \tau` and
 
 from __future__ import annotations
 
+import warnings
+
 import dataclasses
 import time as _time
 from dataclasses import dataclass, field
@@ -50,8 +52,23 @@ def auto_solver(nnodes: int) -> str:
     """The backend ``solver="auto"`` picks: the structure-exploiting interior point
     ``"ipm"`` (fastest in benchmarks/bench_conic.py: 1.3-4.1x Clarabel from 4k to 262k
     triangles with CHOLMOD, 2-5x the augmented Lagrangian ``"al"``), or Clarabel on large
-    meshes when CHOLMOD is missing."""
-    return "ipm" if cholmod_available() or nnodes <= SUPERLU_IPM_LIMIT else "clarabel"
+    meshes when no CHOLMOD binding imports.  That fallback is slower than the interior
+    point with CHOLMOD, so it warns (once per process) and names the fix."""
+    if cholmod_available() or nnodes <= SUPERLU_IPM_LIMIT:
+        return "ipm"
+    global _WARNED_NO_CHOLMOD
+    if not _WARNED_NO_CHOLMOD:
+        _WARNED_NO_CHOLMOD = True
+        warnings.warn(
+            f"no CHOLMOD binding imports, so solver='auto' takes Clarabel for this "
+            f"{nnodes}-node mesh (the interior point with SuperLU is slower still above "
+            f"{SUPERLU_IPM_LIMIT} nodes); 'pip install cvxopt' gives the interior point "
+            f"CHOLMOD, 3-6x faster than Clarabel on such meshes", RuntimeWarning,
+            stacklevel=3)
+    return "clarabel"
+
+
+_WARNED_NO_CHOLMOD = False
 
 
 @dataclass

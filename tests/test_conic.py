@@ -8,7 +8,8 @@ import skfem
 
 from projection_cases import CASES, check_kkt, make_problem, point_load
 
-from femsand.conic import cholmod_available, solve_clarabel, solve_ipm
+from femsand.conic import solve_clarabel, solve_ipm
+from femsand.newton import CHOLMOD_BINDINGS, _binding_available
 from femsand.errors import ConvergenceError
 from femsand.projection import ProjectionProblem
 
@@ -98,9 +99,20 @@ def test_ipm_superlu_fallback_matches(disk_open, clarabel_refs):
     assert np.max(np.abs(a.x - ref.x)) <= 1e-6 * np.max(np.abs(ref.x))
 
 
-@pytest.mark.skipif(not cholmod_available(), reason="scikit-sparse not installed")
-def test_ipm_uses_cholmod_when_available(disk_open):
-    assert solve_ipm(disk_open).residuals["backend"] == "cholmod"
+def test_ipm_takes_cholmod_from_the_declared_dependency(disk_open):
+    # cvxopt is a dependency of femsand: a plain install gives the interior point CHOLMOD
+    res = solve_ipm(disk_open).residuals
+    assert (res["backend"], res["binding"]) == ("cholmod", "cvxopt")
+
+
+@pytest.mark.parametrize("binding", CHOLMOD_BINDINGS)
+def test_ipm_every_cholmod_binding_matches_clarabel(disk_open, clarabel_refs, binding):
+    if not _binding_available(binding):
+        pytest.skip(f"{binding} not installed")
+    a = solve_ipm(disk_open, factorization=binding)
+    assert a.residuals["binding"] == binding
+    ref = clarabel_refs["disk_open"]
+    assert np.max(np.abs(a.x - ref.x)) <= 1e-6 * np.max(np.abs(ref.x))
 
 
 def test_ipm_reuses_pattern_on_same_mesh(disk_open):

@@ -158,3 +158,20 @@ def test_thousand_steps_in_a_closed_box_conserve_volume():
     assert len(res.times) == 1001
     np.testing.assert_allclose(res.volume, res.inflow, rtol=1e-10, atol=1e-15)
     _check_admissible(res)
+
+
+def test_auto_solver_warns_once_when_only_superlu(monkeypatch):
+    from femsand import vi
+
+    monkeypatch.setattr(vi, "cholmod_available", lambda: False)
+    monkeypatch.setattr(vi, "_WARNED_NO_CHOLMOD", False)
+    assert vi.auto_solver(1000) == "ipm"            # small: SuperLU is fast enough
+    with pytest.warns(RuntimeWarning, match="pip install cvxopt"):
+        assert vi.auto_solver(vi.SUPERLU_IPM_LIMIT + 1) == "clarabel"
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert vi.auto_solver(vi.SUPERLU_IPM_LIMIT + 1) == "clarabel"   # once only
+    monkeypatch.setattr(vi, "cholmod_available", lambda: True)
+    assert vi.auto_solver(10 * vi.SUPERLU_IPM_LIMIT) == "ipm"
