@@ -14,8 +14,8 @@ import numpy as np
 
 import femsand as fs
 from femsand import analytic
-from femsand.fem import p1_space
-from femsand.refinement import refinement_study
+from femsand.mesh.p1 import p1_space
+from femsand.analysis.refinement import refinement_study
 
 
 def roof(x, y, t):

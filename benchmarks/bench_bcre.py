@@ -23,9 +23,9 @@ import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
 import femsand as fs
-from femsand.bcre import (BCREModel, quarter_disk, radial_l2_error, radial_profile,
+from femsand.models.bcre import (BCREModel, quarter_disk, radial_l2_error, radial_profile,
                           tail_length)
-from femsand.fem import p1_space
+from femsand.mesh.p1 import p1_space
 
 REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "bcre_radial_reference.npz"
 T_END = math.pi / 3

@@ -18,16 +18,18 @@ Typical use::
     result = model.run(t_end=1.0, dt=0.05, output="out/cone")
 """
 
-from . import analytic, diagnostics
-from .bcre import BCREModel, BCREResult
-from .domain import Domain
-from .errors import BoundaryError, ConvergenceError, FemsandError, InputError, MeshError
-from .sources import (DiskSource, FunctionSource, MovingSource, NoSource, PointSource, Source,
+from femsand.analysis import analytic
+
+from femsand.analysis import diagnostics
+from femsand.models.bcre import BCREModel, BCREResult
+from femsand.mesh.domain import Domain
+from femsand.errors import BoundaryError, ConvergenceError, FemsandError, InputError, MeshError
+from femsand.inputs.sources import (DiskSource, FunctionSource, MovingSource, NoSource, PointSource, Source,
                       SourceSum, TimeWindow, UniformSource)
-from .stepping import Event
-from .plotting import animate, plot_history, plot_profile, plot_surface
-from .refinement import RefinementTable, refinement_study
-from .vi import VariationalModel, VariationalResult
+from femsand.run.schedule import Event
+from femsand.viz.plotting import animate, plot_history, plot_profile, plot_surface
+from femsand.analysis.refinement import RefinementTable, refinement_study
+from femsand.models.variational import VariationalModel, VariationalResult
 
 __version__ = "0.1.0"
 

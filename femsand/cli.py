@@ -56,7 +56,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from .case import load_case
+    from femsand.io.case import load_case
 
     case = load_case(args.case)
     dom = case.domain()
@@ -79,7 +79,7 @@ def _run(args: argparse.Namespace) -> int:
     if prefix:
         print(f"wrote {res.output}")
         if case.output.get("png", False):
-            from .plotting import plot_surface
+            from femsand.viz.plotting import plot_surface
 
             png = plot_surface(res, prefix + ".png")
             print(f"wrote {png}")
@@ -87,8 +87,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _converge(args: argparse.Namespace) -> int:
-    from .case import load_case
-    from .refinement import refinement_study
+    from femsand.io.case import load_case
+    from femsand.analysis.refinement import refinement_study
 
     case = load_case(args.case)
     dom = case.domain()
@@ -106,7 +106,7 @@ def _converge(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from .plotting import render
+    from femsand.viz.plotting import render
 
     for path in render(args.run, args.png, gif=args.gif, color_by=args.color_by,
                        time_index=args.time_index, warp=args.warp):
@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--wall", default="wall", help="wall boundary group (default 'wall')")
     p.set_defaults(func=_info)
     args = parser.parse_args(argv)
-    from .errors import FemsandError
+    from femsand.errors import FemsandError
 
     try:
         return args.func(args)

@@ -1,4 +1,4 @@
-"""Small projection problems built independently of femsand.fem, and their KKT check.
+"""Small projection problems built independently of femsand.mesh.p1, and their KKT check.
 
 Shared by the tests of every projection backend (fixtures re-exported by conftest.py).
 """
@@ -12,12 +12,12 @@ import pytest
 import scipy.sparse as sp
 import skfem
 
-from femsand.conic import solve_clarabel
-from femsand.projection import ProjectionProblem
+from femsand.solvers.ipm import solve_clarabel
+from femsand.solvers.projection import ProjectionProblem
 
 
 # ---------------------------------------------------------------------------------------
-# problem construction (independent of femsand.fem on purpose)
+# problem construction (independent of femsand.mesh.p1 on purpose)
 # ---------------------------------------------------------------------------------------
 
 def p1_gradients(mesh):

@@ -1,4 +1,4 @@
-"""Tests of the augmented-Lagrangian / semismooth Newton backend :mod:`femsand.al`."""
+"""Tests of the augmented-Lagrangian / semismooth Newton backend :mod:`femsand.solvers.al`."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from projection_cases import CASES, check_kkt
 
-from femsand.al import default_al_penalty, solve_al
+from femsand.solvers.al import default_al_penalty, solve_al
 from femsand.errors import ConvergenceError
 
 

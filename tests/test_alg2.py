@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import femsand as fs
-from femsand.alg2 import project_discs
+from femsand.solvers.alg2 import project_discs
 
 
 def test_project_discs():

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import femsand as fs
-from femsand.bcre import (BCREModel, quarter_disk, radial_l2_error, radial_profile,
+from femsand.models.bcre import (BCREModel, quarter_disk, radial_l2_error, radial_profile,
                           tail_length)
 from femsand.errors import ConvergenceError, InputError
 
@@ -133,7 +133,7 @@ def test_quasistationary_model_is_the_small_lambda_limit():
     q, small, large = runs[0.0], runs[1e-4], runs[1e-2]
     assert q.rolling_volume[-1] > 0 and q.min_m.min() >= -1e-12
     assert q.balance_error.max() < 1e-8 and small.balance_error.max() < 1e-8
-    from femsand.fem import p1_space
+    from femsand.mesh.p1 import p1_space
     M = p1_space(dom.mesh).M
 
     def dist(a, b):
@@ -185,7 +185,7 @@ def test_newton_failure_raises_convergence_error():
 def test_vtk_series_has_the_fields(tmp_path):
     import meshio
 
-    from femsand.output import read_pvd
+    from femsand.io.vtk import read_pvd
     dom = quarter_disk(1.0, 0.15, h_center=0.05, r_center=0.06)
     res = BCREModel(dom, nu=0.1, lam=0.01, source=fs.DiskSource((0, 0), 0.05, 1.0)).run(
         t_end=0.05, dt=0.025, output=str(tmp_path / "bcre"))

@@ -5,9 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from femsand.case import CaseError, load_case
+from femsand.io.case import CaseError, load_case
 from femsand.cli import main
-from femsand.output import read_pvd
+from femsand.io.vtk import read_pvd
 
 CASES = sorted((Path(__file__).resolve().parents[1] / "examples" / "cases").glob("*.toml"))
 

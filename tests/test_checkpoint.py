@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import femsand as fs
-from femsand.output import read_pvd
+from femsand.io.vtk import read_pvd
 
 SETUP = """
 import femsand as fs

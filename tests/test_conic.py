@@ -1,4 +1,4 @@
-"""Tests of the conic backends :mod:`femsand.conic` (Clarabel reference and IPM)."""
+"""Tests of the conic backends :mod:`femsand.solvers.ipm` (Clarabel reference and IPM)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import skfem
 
 from projection_cases import CASES, check_kkt, make_problem, point_load
 
-from femsand.conic import solve_clarabel, solve_ipm
-from femsand.newton import CHOLMOD_BINDINGS, _binding_available
+from femsand.solvers.ipm import solve_clarabel, solve_ipm
+from femsand.solvers.newton import CHOLMOD_BINDINGS, _binding_available
 from femsand.errors import ConvergenceError
-from femsand.projection import ProjectionProblem
+from femsand.solvers.projection import ProjectionProblem
 
 
 @pytest.mark.parametrize("case", CASES)

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from femsand.output import read_pvd
+from femsand.io.vtk import read_pvd
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 NAMES = ["cone_on_disk", "roof_table", "bin_walls", "lshape_table", "windrow", "avalanche",

@@ -6,7 +6,7 @@ from skfem import Basis, BilinearForm, ElementTriP1
 from skfem.helpers import dot, grad
 
 from femsand import Domain
-from femsand.fem import p1_space
+from femsand.mesh.p1 import p1_space
 
 
 @BilinearForm

@@ -3,8 +3,8 @@ import pytest
 import scipy.sparse as sp
 
 import femsand as fs
-from femsand.fem import p1_space
-from femsand.linalg import SPDSolver, flush_subnormals, subnormal_flushing_available
+from femsand.mesh.p1 import p1_space
+from femsand.solvers.linalg import SPDSolver, flush_subnormals, subnormal_flushing_available
 
 
 @pytest.fixture(scope="module")

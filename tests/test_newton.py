@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from femsand.newton import CHOLMOD_BINDINGS, Factor, HAssembler, _binding_available
-from femsand.projection import ProjectionProblem
+from femsand.solvers.newton import CHOLMOD_BINDINGS, Factor, HAssembler, _binding_available
+from femsand.solvers.projection import ProjectionProblem
 from projection_cases import mass_matrix, p1_gradients
 
 BACKENDS = ["superlu", *CHOLMOD_BINDINGS]

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import femsand as fs
-from femsand.output import read_pvd
+from femsand.io.vtk import read_pvd
 
 
 def test_run_writes_a_pvd_series_paraview_can_open(tmp_path, coarse_disk):

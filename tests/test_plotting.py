@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 import femsand as fs
-from femsand.output import read_pvd, write_vtu
+from femsand.io.vtk import read_pvd, write_vtu
 
 pytest.importorskip("pyvista")
 pytest.importorskip("matplotlib")
 pytest.importorskip("imageio")
 
-from femsand import plotting  # noqa: E402
+from femsand.viz import plotting  # noqa: E402
 
 SMALL = (360, 270)  # window size of the 3D tests: enough for the checks, quick to render
 

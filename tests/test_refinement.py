@@ -6,7 +6,7 @@ import pytest
 import femsand as fs
 from femsand import analytic
 from femsand.cli import bundled_mesh, main
-from femsand.refinement import refinement_study
+from femsand.analysis.refinement import refinement_study
 
 
 def _roof(x, y, t):
@@ -102,7 +102,7 @@ def test_disc_flux_converges_in_the_mean():
     hs, errs = [], []
     for _ in range(3):
         res = fs.VariationalModel(dom, k=1.0, source=1.0).run(t_end=1.5, dt=0.5)
-        means = fs.diagnostics.ring_mean_radial_flux(fs.fem.p1_space(dom.mesh), res.flux, edges)
+        means = fs.diagnostics.ring_mean_radial_flux(fs.mesh.p1.p1_space(dom.mesh), res.flux, edges)
         # exact ring means (area weight r dr) of the analytic flux
         rr = np.linspace(edges[:-1], edges[1:], 2001)
         q = analytic.disc_table_flux(rr, 1.5, 1.0)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import femsand as fs
-from femsand.fem import p1_space
+from femsand.mesh.p1 import p1_space
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +42,8 @@ def test_sums_callables_and_numbers(space):
     F = combo.load(space, 3.0)
     assert F.sum() == pytest.approx(1.0 + 2.0 + 3.0, rel=1e-12)
     assert not combo.steady
-    assert fs.sources.as_source(0.5).load(space, 0).sum() == pytest.approx(0.5)
-    assert fs.sources.as_source(None).load(space, 0).sum() == 0.0
+    assert fs.inputs.sources.as_source(0.5).load(space, 0).sum() == pytest.approx(0.5)
+    assert fs.inputs.sources.as_source(None).load(space, 0).sum() == 0.0
 
 
 @pytest.mark.parametrize("make, match", [
@@ -51,7 +51,7 @@ def test_sums_callables_and_numbers(space):
     (lambda: fs.PointSource((0, np.nan), 1.0), "two finite coordinates"),
     (lambda: fs.DiskSource((0, 0), 0.0, 1.0), "radius must be positive"),
     (lambda: fs.UniformSource(np.inf), "finite"),
-    (lambda: fs.sources.as_source("lots"), "cannot use 'lots' as a source"),
+    (lambda: fs.inputs.sources.as_source("lots"), "cannot use 'lots' as a source"),
 ])
 def test_bad_sources(make, match):
     with pytest.raises(ValueError, match=match):

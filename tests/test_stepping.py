@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import femsand as fs
-from femsand.stepping import time_grid, with_event_times
+from femsand.run.schedule import time_grid, with_event_times
 
 
 def test_time_grid_ends_exactly_at_t_end():
@@ -48,7 +48,7 @@ def test_k_drop_event_conserves_mass_in_a_closed_box():
     np.testing.assert_allclose(res.volume, res.inflow, rtol=1e-10)
     assert res.max_slope_ratio.max() <= 1 + 1e-6          # against the k of each step
     assert fs.diagnostics.max_slope_ratio(
-        fs.fem.p1_space(dom.mesh), res.h, np.full(dom.ntriangles, 0.5)) <= 1 + 1e-6
+        fs.mesh.p1.p1_space(dom.mesh), res.h, np.full(dom.ntriangles, 0.5)) <= 1 + 1e-6
 
 
 def test_time_window_delivers_exact_volume():

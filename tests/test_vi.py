@@ -26,7 +26,7 @@ def test_growing_cone_apex_and_volume():
     # the multiplier is the flux.  Per triangle it is a "river network"; averaged over
     # rings it is the radial flux of the exact cone during the last step,
     # (Q - pi r^2 dH/dt) / (2 pi r), exact in time for the implicit step.
-    from femsand.fem import p1_space
+    from femsand.mesh.p1 import p1_space
     area = p1_space(dom.mesh).area
     x, y = dom.mesh.p[:, dom.mesh.t].mean(axis=1)
     r = np.hypot(x, y)
@@ -81,7 +81,7 @@ def test_closed_container_conserves_volume_exactly():
     # floor covered at t = 1: h = c - k |x|, with c fixed by the volume
     x, y = dom.mesh.p
     r = np.hypot(x, y)
-    from femsand.fem import p1_space
+    from femsand.mesh.p1 import p1_space
     c0 = p1_space(dom.mesh).integrate(r) / dom.area
     exact = analytic.closed_container(x, y, 1.0, area=dom.area, c0=c0)
     assert np.abs(res.h - exact).max() < 0.04          # P1 cone: O(h) near the apex
@@ -161,7 +161,7 @@ def test_thousand_steps_in_a_closed_box_conserve_volume():
 
 
 def test_auto_solver_warns_once_when_only_superlu(monkeypatch):
-    from femsand import vi
+    from femsand.models import variational as vi
 
     monkeypatch.setattr(vi, "cholmod_available", lambda: False)
     monkeypatch.setattr(vi, "_WARNED_NO_CHOLMOD", False)

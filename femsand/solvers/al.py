@@ -1,7 +1,7 @@
 r"""Augmented Lagrangian with a globalised semismooth Newton inner solver.
 
 For a multiplier estimate ``lam`` (one 2-vector per triangle) and a penalty ``r`` the
-projection step of :mod:`femsand.projection` is relaxed to the minimisation of
+projection step of :mod:`femsand.solvers.projection` is relaxed to the minimisation of
 
 .. math::
 
@@ -37,7 +37,7 @@ whenever a multiplier update fails to reduce the constraint residual fourfold): 
 over from the previous step, the large penalty reached there made the next step's line
 searches stall (150-250 Newton steps per step at 16k triangles, against 25-35).
 
-Measured (cone growth on the open disc, steps compared with :func:`femsand.conic.solve_ipm`
+Measured (cone growth on the open disc, steps compared with :func:`femsand.solvers.ipm.solve_ipm`
 at ``tol=1e-10``, error ``max|h - h_ipm| / max h_ipm``, default ``tol=1e-8``): 40-98 Newton
 steps (factorisations) per step at 4k triangles, 25-35 at 16k after a first step of 115,
 73-92 at 65k (first step 275), against 12-17 for the interior point; 2-4x its time; error
@@ -63,9 +63,9 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import ConvergenceError
-from .newton import NewtonCache
-from .projection import (ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals,
+from femsand.errors import ConvergenceError
+from femsand.solvers.newton import NewtonCache
+from femsand.solvers.projection import (ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals,
                          warm_state)
 
 __all__ = ["solve_al", "default_al_penalty"]

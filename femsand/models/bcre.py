@@ -1,7 +1,7 @@
 r"""The modified BCRE model of pile growth (Prigozhin & Zaltzman 2000, eqs. 20-21).
 
 Dimensionless equations for the surface ``h`` and the rolling-layer variable ``m >= 0``
-on a :class:`~femsand.domain.Domain`, :math:`\psi(u) = 1 - u^2/k^2`:
+on a :class:`~femsand.mesh.domain.Domain`, :math:`\psi(u) = 1 - u^2/k^2`:
 
 .. math::
 
@@ -14,7 +14,7 @@ with ``h = h0`` on the open boundary :math:`\Gamma_1`, no flux through the walls
 ``m`` through :math:`\Gamma_1` and ``m = 0`` wherever the flow would enter through it;
 ``h(0) = h0``, ``m(0) = 0``.  ``lam = 0`` is the quasistationary model: the ``m``
 equation is then algebraic and is solved together with ``h`` at every step.  As
-``nu -> 0`` the solutions tend to the variational model (:mod:`femsand.vi`).
+``nu -> 0`` the solutions tend to the variational model (:mod:`femsand.models.variational`).
 
 Discretisation (P1 for both fields, lumped mass, nodal volumes :math:`V_i`)
 -----------------------------------------------------------------------------
@@ -95,13 +95,13 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from . import diagnostics
-from .domain import Domain
-from .errors import ConvergenceError, InputError
-from .fem import P1Space, p1_space
-from .output import SeriesWriter, load_checkpoint, save_checkpoint, write_history_csv
-from .sources import SourceLike, as_source, nodal_field, triangle_field
-from .stepping import Progress, time_grid
+from femsand.analysis import diagnostics
+from femsand.mesh.domain import Domain
+from femsand.errors import ConvergenceError, InputError
+from femsand.mesh.p1 import P1Space, p1_space
+from femsand.io.vtk import SeriesWriter, load_checkpoint, save_checkpoint, write_history_csv
+from femsand.inputs.sources import SourceLike, as_source, nodal_field, triangle_field
+from femsand.run.schedule import Progress, time_grid
 
 __all__ = ["BCREModel", "BCREResult", "quarter_disk", "radial_profile", "radial_l2_error",
            "tail_length"]
@@ -189,7 +189,7 @@ class BCREResult:
     @property
     def balance_error(self) -> np.ndarray:
         """Relative mass-balance error of ``volume + lam * rolling_volume`` at each time
-        (see :func:`femsand.diagnostics.balance_error`)."""
+        (see :func:`femsand.analysis.diagnostics.balance_error`)."""
         return diagnostics.balance_error(self.volume + self.lam * self.rolling_volume,
                                          self.inflow, self.outflow)
 
@@ -504,7 +504,7 @@ class BCREModel:
     support : float, array (N,) or callable f(x, y)
         Support ``h0`` (nodal), with ``|grad h0| <= k``.
     source : Source, callable w(x, y, t), float or list, optional
-        Source intensity ``w >= 0`` (see :func:`femsand.sources.as_source`).
+        Source intensity ``w >= 0`` (see :func:`femsand.inputs.sources.as_source`).
     rtol, atol : float
         Local error tolerance of the adaptive steps: the estimate ``e`` of the local
         error in ``h`` must satisfy
@@ -1007,7 +1007,7 @@ def quarter_disk(radius: float = 1.5, h: float = 0.03, *, h_center: float | None
     h_outer : float, optional
         Size at the arc (default ``h``).
     """
-    from .meshing import quarter_disk_mesh
+    from femsand.mesh.shapes import quarter_disk_mesh
 
     for name, v in (("radius", radius), ("h", h), ("r_center", r_center)):
         _parameter(v, name, positive=True)
@@ -1023,7 +1023,7 @@ def radial_profile(domain: Domain, u: np.ndarray, r: np.ndarray,
                    center=(0.0, 0.0)) -> np.ndarray:
     """Azimuthal mean of the P1 field ``u`` at radii ``r`` (exact P1 evaluation on rays
     spread over the angles the domain covers)."""
-    from .fem import locate_points
+    from femsand.mesh.p1 import locate_points
 
     r = np.asarray(r, dtype=float)
     p = domain.mesh.p
@@ -1042,7 +1042,7 @@ def radial_l2_error(domain: Domain, u: np.ndarray, r_ref: np.ndarray, u_ref: np.
     r"""Relative :math:`L^2(\Omega)` distance of the nodal field ``u`` to the radial
     profile ``u_ref(r_ref)``: :math:`\|u - I u_{ref}\|_M / \|I u_{ref}\|_M`, with
     ``I`` the P1 interpolation and ``M`` the consistent mass matrix."""
-    from .fem import p1_space
+    from femsand.mesh.p1 import p1_space
 
     M = p1_space(domain.mesh).M
     p = domain.mesh.p

@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .errors import ConvergenceError
+from femsand.errors import ConvergenceError
 
 # x86-64 MXCSR: flush-to-zero (results) and denormals-are-zero (inputs)
 _FTZ_DAZ = 0x8040

@@ -17,8 +17,8 @@ from typing import Union
 import numpy as np
 from skfem import MeshTri
 
-from .errors import BoundaryError, MeshError
-from .fem import triangle_geometry
+from femsand.errors import BoundaryError, MeshError
+from femsand.mesh.p1 import triangle_geometry
 
 #: What ``open=`` and ``wall=`` accept: ``"all"``, ``"rest"``, a boundary-group name or
 #: names, a predicate ``f(x, y) -> bool`` on facet midpoints, or facet indices.
@@ -170,7 +170,7 @@ class Domain:
         """
         _check_size(radius, "radius")
         _check_size(h, "h")
-        from .meshing import disk_mesh
+        from femsand.mesh.shapes import disk_mesh
 
         return cls(disk_mesh(radius, h, center), open=open, wall=wall)
 
@@ -187,7 +187,7 @@ class Domain:
         _check_size(x1 - x0, "rectangle width upper[0] - lower[0]")
         _check_size(y1 - y0, "rectangle height upper[1] - lower[1]")
         _check_size(h, "h")
-        from .meshing import rectangle_mesh
+        from femsand.mesh.shapes import rectangle_mesh
 
         return cls(rectangle_mesh((x0, y0), (x1, y1), h), open=open, wall=wall)
 

@@ -9,7 +9,7 @@ with :math:`(\partial_t h - w, \varphi - h) \ge 0` for all :math:`\varphi \in K`
 
     h^{n+1} = \arg\min_{\varphi \in K_h} \tfrac12 \|\varphi - h^n\|_M^2 - \tau\,(F^{n+1/2}, \varphi),
 
-one second-order cone per triangle (see :mod:`femsand.projection`).  The multiplier of
+one second-order cone per triangle (see :mod:`femsand.solvers.projection`).  The multiplier of
 the slope constraint is the surface flux: :math:`q_T = -\lambda_T / \tau` and
 :math:`m_T = |q_T| / k_T`.
 """
@@ -26,17 +26,17 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from . import diagnostics
-from .al import solve_al
-from .alg2 import solve_alg2
-from .conic import cholmod_available, solve_clarabel, solve_ipm
-from .domain import Domain
-from .errors import ConvergenceError, InputError
-from .fem import P1Space, p1_space
-from .output import SeriesWriter, load_checkpoint, save_checkpoint, write_history_csv
-from .projection import ProjectionProblem, ProjectionSolution
-from .sources import SourceLike, as_source, nodal_field, triangle_field
-from .stepping import KEEP, Event, Progress, time_grid, with_event_times
+from femsand.analysis import diagnostics
+from femsand.solvers.al import solve_al
+from femsand.solvers.alg2 import solve_alg2
+from femsand.solvers.ipm import cholmod_available, solve_clarabel, solve_ipm
+from femsand.mesh.domain import Domain
+from femsand.errors import ConvergenceError, InputError
+from femsand.mesh.p1 import P1Space, p1_space
+from femsand.io.vtk import SeriesWriter, load_checkpoint, save_checkpoint, write_history_csv
+from femsand.solvers.projection import ProjectionProblem, ProjectionSolution
+from femsand.inputs.sources import SourceLike, as_source, nodal_field, triangle_field
+from femsand.run.schedule import KEEP, Event, Progress, time_grid, with_event_times
 
 #: Solver backends of the projection step, their functions and default tolerances.
 SOLVERS = ("auto", "ipm", "al", "clarabel", "alg2")
@@ -154,7 +154,7 @@ class VariationalModel:
     support : float, array (N,) or callable f(x, y)
         Support surface ``h0`` (nodal).  It must satisfy ``|grad h0| <= k``.
     source : Source, callable w(x, y, t), float or list, optional
-        Source intensity ``w >= 0`` (see :func:`femsand.sources.as_source`).
+        Source intensity ``w >= 0`` (see :func:`femsand.inputs.sources.as_source`).
     solver : {"auto", "ipm", "al", "clarabel", "alg2"}
         Backend of the projection step.  ``"auto"`` takes the fastest available
         (see :func:`auto_solver`): the structure-exploiting interior-point method

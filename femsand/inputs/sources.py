@@ -13,8 +13,8 @@ from typing import Union
 import numpy as np
 from skfem import Basis, ElementTriP1, LinearForm
 
-from .errors import InputError
-from .fem import P1Space, locate_points
+from femsand.errors import InputError
+from femsand.mesh.p1 import P1Space, locate_points
 
 
 class Source:

@@ -6,7 +6,7 @@ Every function takes a *source*, which may be
   directly) and nodal heights ``.h``; ``.h0`` (support), ``.flux`` and ``.m`` (per
   triangle or per node), ``.times``, ``.volume``, ``.inflow``, ``.outflow`` and
   ``.output`` (path of the PVD series written by the run) are used when present.  A
-  :class:`femsand.VariationalResult` and :class:`femsand.bcre.BCREResult` qualify;
+  :class:`femsand.VariationalResult` and :class:`femsand.models.bcre.BCREResult` qualify;
 * the path of a ``.pvd`` collection written by ``run(..., output=...)`` (or of the
   series folder next to it), whose steps are picked by ``time_index`` or ``times``;
 * the path of one ``.vtu`` step (its time is looked up in the PVD next to its folder).
@@ -31,7 +31,7 @@ render
 Examples
 --------
 >>> import femsand as fs
->>> from femsand import plotting
+>>> from femsand.viz import plotting
 >>> model = fs.VariationalModel(fs.Domain.disk(1.0, h=0.1),
 ...                             source=fs.PointSource((0, 0), 1.0))
 >>> res = model.run(0.3, 0.1, output="out/cone")                  # doctest: +SKIP
@@ -53,7 +53,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .errors import InputError
+from femsand.errors import InputError
 
 __all__ = ["COLOR_BY", "PROFILE_FIELDS", "plot_surface", "plot_profile", "plot_history",
            "animate", "render", "load_snapshot", "load_series", "Snapshot"]
@@ -311,7 +311,7 @@ def _read_vtu(path: Path, time: float | None = None) -> Snapshot:
 
 
 def _series_entries(path: Path) -> list[tuple[float, Path]]:
-    from .output import read_pvd
+    from femsand.io.vtk import read_pvd
 
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
@@ -330,7 +330,7 @@ def _vtu_time(path: Path) -> float | None:
     if not pvd.is_file():
         return None
     try:
-        from .output import read_pvd
+        from femsand.io.vtk import read_pvd
         for t, f in read_pvd(pvd):
             if Path(f).resolve() == path.resolve():
                 return t
@@ -955,7 +955,7 @@ def plot_profile(source, start, end, png=None, *, n: int = 400,
     """Fields along the segment ``start -> end``, interpolated on the P1 mesh.
 
     Nodal fields are interpolated linearly (barycentric weights in the triangle
-    containing each sample, :func:`femsand.fem.locate_points`); per-triangle fields
+    containing each sample, :func:`femsand.mesh.p1.locate_points`); per-triangle fields
     (``flux``, ``m`` of the variational model, ``slope``) are piecewise constant and
     drawn against a second axis on the right.  Samples outside the mesh are gaps.
 
@@ -974,7 +974,7 @@ def plot_profile(source, start, end, png=None, *, n: int = 400,
         drawn as a shaded ground (and skipped if the source has none).
     exact : callable, optional
         Exact solution ``exact(x, y)``, or ``exact(x, y, t)`` (three required
-        positional arguments, e.g. :func:`femsand.analytic.cone`), drawn dashed.
+        positional arguments, e.g. :func:`femsand.analysis.analytic.cone`), drawn dashed.
     ax : matplotlib Axes, optional
         Draw into these axes instead of a new figure.
     times : "all" or sequence of float, optional
@@ -998,7 +998,7 @@ def plot_profile(source, start, end, png=None, *, n: int = 400,
     FileNotFoundError, ImportError
         For a missing file or missing matplotlib.
     """
-    from .fem import locate_points
+    from femsand.mesh.p1 import locate_points
 
     fields = [fields] if isinstance(fields, str) else list(fields)
     for f in fields:

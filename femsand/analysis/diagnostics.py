@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fem import P1Space
+from femsand.mesh.p1 import P1Space
 
 
 def volume(space: P1Space, thickness: np.ndarray) -> float:

@@ -96,7 +96,7 @@ def quarter_disk_mesh(radius: float, h: float, h_center: float, r_center: float,
                       r_pile: float, h_outer: float) -> MeshTri:
     """Graded mesh of the quarter disc ``x, y >= 0, r <= radius``: groups ``"open"``
     (the arc) and ``"wall"`` (the two straight edges); sizes as in
-    :func:`femsand.bcre.quarter_disk`."""
+    :func:`femsand.models.bcre.quarter_disk`."""
     def build(gmsh):
         occ = gmsh.model.occ
         o, a, b = occ.addPoint(0, 0, 0), occ.addPoint(radius, 0, 0), occ.addPoint(0, radius, 0)

@@ -123,7 +123,7 @@ def save_checkpoint(path: str | os.PathLike, state: dict) -> None:
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
     """Load a checkpoint written by :func:`save_checkpoint`."""
-    from .errors import InputError
+    from femsand.errors import InputError
 
     path = Path(path)
     if not path.is_file():

@@ -17,9 +17,9 @@ from typing import Callable
 
 import numpy as np
 
-from .domain import Domain
-from .errors import InputError
-from .fem import P1Space, locate_points, p1_space
+from femsand.mesh.domain import Domain
+from femsand.errors import InputError
+from femsand.mesh.p1 import P1Space, locate_points, p1_space
 
 NORMS = ("L1", "L2", "Linf")
 

@@ -1,7 +1,7 @@
 """The Newton matrix of the projection solvers and its factorisation.
 
-Both the interior point (:func:`femsand.conic.solve_ipm`) and the augmented Lagrangian
-(:func:`femsand.al.solve_al`) solve, at every iteration, one N x N SPD system
+Both the interior point (:func:`femsand.solvers.ipm.solve_ipm`) and the augmented Lagrangian
+(:func:`femsand.solvers.al.solve_al`) solve, at every iteration, one N x N SPD system
 
 .. math::
 
@@ -22,8 +22,8 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from .linalg import flush_subnormals
-from .projection import ProjectionProblem, warm_state
+from femsand.solvers.linalg import flush_subnormals
+from femsand.solvers.projection import ProjectionProblem, warm_state
 
 __all__ = ["cholmod_available", "HAssembler", "Factor", "NewtonCache"]
 

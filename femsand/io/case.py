@@ -41,8 +41,8 @@ from pathlib import Path
 from typing import Any
 
 
-from .errors import InputError
-from .vi import SOLVERS
+from femsand.errors import InputError
+from femsand.models.variational import SOLVERS
 
 _NUM = (int, float)
 
@@ -66,7 +66,7 @@ class Case:
 
     # ------------------------------------------------------------ building the run
     def domain(self, refine: int | None = None):
-        from .domain import Domain
+        from femsand.mesh.domain import Domain
 
         m = self.mesh
         if "file" in m:
@@ -83,7 +83,7 @@ class Case:
         return dom.refined(n) if n else dom
 
     def source(self):
-        from . import sources as S
+        from femsand.inputs import sources as S
 
         out = []
         for s in self.sources:
@@ -114,19 +114,19 @@ class Case:
         """The model of this case on ``domain`` (a refinement study passes refined ones)."""
         m = self.model
         if m.get("type", "variational") == "variational":
-            from .vi import VariationalModel
+            from femsand.models.variational import VariationalModel
 
             return VariationalModel(domain, k=m.get("k", 1.0), support=self.support(),
                                     source=self.source(), solver=m.get("solver", "auto"),
                                     tol=m.get("tol"))
-        from .bcre import BCREModel
+        from femsand.models.bcre import BCREModel
 
         return BCREModel(domain, k=m.get("k", 1.0), nu=m["nu"], lam=m.get("lam", 0.0),
                          eps_h=m.get("eps_h", 0.0), eps_m=m.get("eps_m", 0.0),
                          support=self.support(), source=self.source())
 
     def event_list(self):
-        from .stepping import Event
+        from femsand.run.schedule import Event
 
         out = []
         for e in self.events:

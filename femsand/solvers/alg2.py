@@ -16,7 +16,7 @@ One iteration (with over-relaxation ``alpha``, as in ADMM):
 2. ``p = proj_disc(k)(alpha g(x) + (1 - alpha) p + lambda / r)`` per triangle;
 3. ``lambda += r (alpha g(x) + (1 - alpha) p_old - p)``.
 
-At convergence ``lambda`` is the multiplier of :mod:`femsand.projection`.
+At convergence ``lambda`` is the multiplier of :mod:`femsand.solvers.projection`.
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import ConvergenceError
-from .linalg import SPDSolver
-from .projection import ProjectionProblem, ProjectionSolution
+from femsand.errors import ConvergenceError
+from femsand.solvers.linalg import SPDSolver
+from femsand.solvers.projection import ProjectionProblem, ProjectionSolution
 
 
 def project_discs(v: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -66,7 +66,7 @@ def solve_alg2(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int =
     alpha : float
         Over-relaxation in (0, 2).
     linear : {"auto", "direct", "amg"}
-        Linear solver for ``M + r K`` (see :class:`~femsand.linalg.SPDSolver`).
+        Linear solver for ``M + r K`` (see :class:`~femsand.solvers.linalg.SPDSolver`).
     warm : dict, optional
         ``state`` of the previous step's solution: warm start of ``x, p, lambda`` and
         the reused factorisation / AMG hierarchy.

@@ -9,7 +9,7 @@ import numpy as np
 from dataclasses import dataclass
 from typing import Any
 
-from .errors import InputError
+from femsand.errors import InputError
 
 #: Marks an :class:`Event` field that leaves the model unchanged.
 KEEP: Any = "keep"
@@ -30,7 +30,7 @@ class Event:
     k : float, array or callable, optional
         New tangent of the angle of repose (e.g. a drop after wetting or vibration).
     open, wall : boundary specifications, optional
-        New open / wall parts (as for :class:`~femsand.domain.Domain`); e.g.
+        New open / wall parts (as for :class:`~femsand.mesh.domain.Domain`); e.g.
         ``open="all"`` when a retaining wall is removed.
     source : Source or anything ``as_source`` takes, optional
         New source (``None`` switches every source off).

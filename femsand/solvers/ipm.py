@@ -1,6 +1,6 @@
 """Conic (interior-point) backends for the projection step.
 
-Both backends solve the discrete projection problem of :mod:`femsand.projection`
+Both backends solve the discrete projection problem of :mod:`femsand.solvers.projection`
 
 .. math::
 
@@ -31,9 +31,9 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import ConvergenceError
-from .newton import NewtonCache, cholmod_available
-from .projection import (ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals,
+from femsand.errors import ConvergenceError
+from femsand.solvers.newton import NewtonCache, cholmod_available
+from femsand.solvers.projection import (ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals,
                          warm_state)
 
 __all__ = ["solve_clarabel", "solve_ipm", "cholmod_available"]

@@ -1,0 +1,1 @@
+"""Diagnostics, exact solutions, profiles and refinement studies."""

@@ -1,0 +1,2 @@
+"""Model inputs: sources of granular material and the nodal / per-triangle fields
+(supports, angles of repose) given as numbers, arrays or functions."""

@@ -1,0 +1,1 @@
+"""Files: VTU / PVD series and history tables, checkpoints, case files."""

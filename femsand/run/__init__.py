@@ -1,0 +1,2 @@
+"""The run engine shared by every model: step schedule, events, checkpoints and
+trackers (VTK series, history, progress, callbacks)."""

@@ -1,0 +1,1 @@
+"""Pictures: pyvista surfaces, matplotlib profiles and histories, animations."""
