@@ -23,8 +23,9 @@ import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
 import femsand as fs
-from femsand.models.bcre import (BCREModel, quarter_disk, radial_l2_error, radial_profile,
-                          tail_length)
+from femsand.analysis.profiles import radial_l2_error, radial_profile, tail_length
+from femsand.mesh.shapes import quarter_disk
+from femsand.models.bcre import BCREModel
 from femsand.mesh.p1 import p1_space
 
 REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "bcre_radial_reference.npz"
@@ -58,7 +59,7 @@ def main(h: float = 0.025, rtol: float = 2e-3, time_error: bool = True) -> list[
     for nu in (0.2, 0.01):
         res, secs = run_case(dom, nu, rtol)
         row = dict(nu=nu, lam=0.1 * nu, accepted=res.accepted, rejected=res.rejected,
-                   newton=res.total_newton_iterations, solves=res.total_linear_solves,
+                   newton=res.total_iterations, solves=res.total_linear_solves,
                    lu=res.total_factorizations, seconds=secs,
                    ref=radial_l2_error(dom, res.h, ref[f"r_nu{nu}"], ref[f"h_nu{nu}"]),
                    cone=radial_l2_error(dom, res.h, rc, np.maximum(0.0, 1.0 - rc)),

@@ -28,7 +28,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import femsand as fs  # noqa: E402
-from femsand.models.bcre import BCREModel, quarter_disk, radial_profile  # noqa: E402
+from femsand.analysis.profiles import radial_profile  # noqa: E402
+from femsand.mesh.shapes import quarter_disk  # noqa: E402
+from femsand.models.bcre import BCREModel  # noqa: E402
 
 STAGES = (0.25, 0.5, 0.75, 1.0)          # heights of the exact cone at the stages
 REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "bcre_radial_reference.npz"

@@ -26,8 +26,8 @@ from femsand.mesh.domain import Domain
 from femsand.errors import BoundaryError, ConvergenceError, FemsandError, InputError, MeshError
 from femsand.inputs.sources import (DiskSource, FunctionSource, MovingSource, NoSource, PointSource, Source,
                       SourceSum, TimeWindow, UniformSource)
-from femsand.run.schedule import Event
-from femsand.viz.plotting import animate, plot_history, plot_profile, plot_surface
+from femsand.run.events import Event
+from femsand.viz import animate, plot_history, plot_profile, plot_surface
 from femsand.analysis.refinement import RefinementTable, refinement_study
 from femsand.models.variational import VariationalModel, VariationalResult
 

@@ -79,7 +79,7 @@ def _run(args: argparse.Namespace) -> int:
     if prefix:
         print(f"wrote {res.output}")
         if case.output.get("png", False):
-            from femsand.viz.plotting import plot_surface
+            from femsand.viz import plot_surface
 
             png = plot_surface(res, prefix + ".png")
             print(f"wrote {png}")
@@ -106,7 +106,7 @@ def _converge(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from femsand.viz.plotting import render
+    from femsand.viz import render
 
     for path in render(args.run, args.png, gif=args.gif, color_by=args.color_by,
                        time_index=args.time_index, warp=args.warp):

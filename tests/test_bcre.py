@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 import femsand as fs
-from femsand.models.bcre import (BCREModel, quarter_disk, radial_l2_error, radial_profile,
-                          tail_length)
+from femsand.analysis.profiles import radial_l2_error, radial_profile, tail_length
+from femsand.mesh.shapes import quarter_disk
+from femsand.models.bcre import BCREModel
 from femsand.errors import ConvergenceError, InputError
 
 DATA = Path(__file__).resolve().parent / "data" / "bcre_radial_reference.npz"
@@ -92,8 +93,8 @@ def test_balance_positivity_and_slope_bound_every_step(growth_domain, nu):
     assert np.isfinite(res.h).all() and np.isfinite(res.m).all()
     assert res.max_slope_ratio.max() <= 1.0 + 1e-3
     assert np.all(np.abs(res.outflow) < 1e-12)      # the pile never reaches the open arc
-    assert res.newton_iterations.shape == res.step_sizes.shape == (res.accepted,)
-    assert np.all(res.linear_solves >= res.newton_iterations)
+    assert res.iterations.shape == res.step_sizes.shape == (res.accepted,)
+    assert np.all(res.linear_solves >= res.iterations)
 
 
 def test_outflow_walls_support_and_diffusion_balance():

@@ -80,10 +80,60 @@ def test_resume_with_other_parameters_is_refused(tmp_path):
     model, kw = _model()
     ck = tmp_path / "c.npz"
     model.run(**kw, checkpoint=str(ck))
-    with pytest.raises(fs.InputError, match="other times"):
-        model.run(t_end=2.0, dt=0.1, resume=str(ck))
+    with pytest.raises(fs.InputError, match="other times: it was run with dt = 0.1 steps, "
+                                            "not dt = 0.05"):
+        model.run(t_end=1.0, dt=0.05, events=kw["events"], resume=str(ck))
+    with pytest.raises(fs.InputError, match="no step of it ended at t = 0.35"):
+        model.run(**kw, save_at=[0.35], resume=str(ck))
+    with pytest.raises(fs.InputError, match="beyond t_end"):
+        model.run(t_end=0.5, dt=0.1, events=kw["events"], resume=str(ck))
     with pytest.raises(fs.InputError, match="not found"):
         model.run(**kw, resume=str(tmp_path / "none.npz"))
+    other = fs.VariationalModel(fs.Domain.rectangle((0, 0), (1, 1), h=0.2, open="bottom"))
+    with pytest.raises(fs.InputError, match="another mesh"):
+        other.run(**kw, resume=str(ck))
+    bcre = fs.BCREModel(model.domain, nu=0.1, lam=0.01)
+    with pytest.raises(fs.InputError, match="written by VariationalModel, not BCREModel"):
+        bcre.run(t_end=1.0, dt=0.1, resume=str(ck))
+
+
+def _counting(model):
+    """Count the steps the model computes."""
+    calls = []
+    advance = model.advance
+
+    def counted(*a, **k):
+        calls.append(a[1])
+        return advance(*a, **k)
+
+    model.advance = counted
+    return calls
+
+
+@pytest.mark.parametrize("kind", ["variational", "bcre"])
+def test_finished_run_extends_to_a_later_t_end(tmp_path, kind):
+    dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.1, open="bottom")
+    src = fs.DiskSource((0.5, 0.6), 0.15, 1.0)
+    if kind == "variational":
+        model = fs.VariationalModel(dom, k=1.0, source=src)
+        kw = dict(dt=0.1, events=[fs.Event(0.55, k=0.8)])
+    else:
+        model = fs.BCREModel(dom, k=1.0, nu=0.2, lam=0.02, source=src)
+        kw = dict(dt=0.02, events=[fs.Event(0.35, source=None)])
+    ref = model.run(t_end=0.8, **kw)
+    ck, out = str(tmp_path / "c.npz"), str(tmp_path / "run")
+    first = model.run(t_end=0.4, **kw, checkpoint=ck, output=out)
+    calls = _counting(model)
+    ext = model.run(t_end=0.8, **kw, checkpoint=ck, resume=ck, output=out)
+    # only the remaining steps were computed, and they continue the first run
+    attempts = ref.accepted + ref.rejected - first.accepted - first.rejected
+    assert len(calls) == attempts and calls[0] == pytest.approx(0.4)
+    assert (ext.accepted, ext.rejected) == (ref.accepted, ref.rejected)
+    np.testing.assert_allclose(ext.times, ref.times, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(ext.h, ref.h, rtol=0, atol=1e-12)
+    for name in ("volume", "inflow", "outflow"):
+        np.testing.assert_allclose(getattr(ext, name), getattr(ref, name), rtol=0, atol=1e-12)
+    np.testing.assert_allclose([t for t, _ in read_pvd(tmp_path / "run.pvd")], ref.times)
 
 
 def test_solver_failure_names_step_and_time_and_keeps_last_state(tmp_path):

@@ -14,7 +14,7 @@ pytest.importorskip("pyvista")
 pytest.importorskip("matplotlib")
 pytest.importorskip("imageio")
 
-from femsand.viz import plotting  # noqa: E402
+from femsand import viz as plotting  # noqa: E402
 
 SMALL = (360, 270)  # window size of the 3D tests: enough for the checks, quick to render
 

@@ -343,45 +343,6 @@ def dirac_load(space: P1Space, pts: np.ndarray, weights: np.ndarray, what: str,
     return np.bincount(nodes.ravel(), weights=vals.ravel(), minlength=space.nnodes)
 
 
-def _field(value, xy: np.ndarray, name: str, what: str) -> np.ndarray:
-    """A constant, a callable ``f(x, y)`` evaluated at the points ``xy`` (2, n), or an
-    array of n values, as a finite float array (n,)."""
-    n = xy.shape[1]
-    if callable(value):
-        out = np.asarray(value(xy[0], xy[1]), dtype=float)
-        if out.ndim == 0:
-            out = np.full(n, float(out))
-        if out.shape != (n,):
-            raise InputError(f"{name} function returned shape {out.shape}, expected ({n},)")
-    else:
-        arr = np.asarray(value, dtype=float)
-        if arr.ndim == 0:
-            out = np.full(n, float(arr))
-        elif arr.shape == (n,):
-            out = arr.copy()
-        else:
-            raise InputError(f"{name} must be a number, a function f(x, y) or an array of "
-                             f"{n} {what} values; got an array of shape {arr.shape}")
-    if not np.isfinite(out).all():
-        bad = int(np.count_nonzero(~np.isfinite(out)))
-        raise InputError(f"{name} has {bad} NaN or infinite {what} value(s)")
-    return out
-
-
-def nodal_field(value, space: P1Space, name: str) -> np.ndarray:
-    """A constant, callable ``f(x, y)`` or nodal array as a finite nodal array (N,)."""
-    return _field(value, space.mesh.p, name, "nodal")
-
-
-def triangle_field(value, space: P1Space, name: str, positive: bool = True) -> np.ndarray:
-    """A constant, callable ``f(x, y)`` (at centroids) or per-triangle array as (T,)."""
-    mesh = space.mesh
-    out = _field(value, mesh.p[:, mesh.t].mean(axis=1), name, "per-triangle")
-    if positive and (out <= 0).any():
-        raise InputError(f"{name} must be > 0 everywhere (min {out.min():.6g})")
-    return out
-
-
 def _rate(rate: float, name: str) -> float:
     try:
         r = float(rate)

@@ -126,7 +126,7 @@ class Case:
                          support=self.support(), source=self.source())
 
     def event_list(self):
-        from femsand.run.schedule import Event
+        from femsand.run.events import Event
 
         out = []
         for e in self.events:

@@ -14,7 +14,7 @@ import meshio
 import numpy as np
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
+def atomic_write_text(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
@@ -85,7 +85,7 @@ class SeriesWriter:
         rows = "\n".join(
             f'    <DataSet timestep="{t:.17g}" group="" part="0" file={quoteattr(f)}/>'
             for t, f in self.entries)
-        _atomic_write_text(self.pvd, (
+        atomic_write_text(self.pvd, (
             '<?xml version="1.0"?>\n'
             '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
             "  <Collection>\n" + rows + "\n  </Collection>\n</VTKFile>\n"))
@@ -99,37 +99,3 @@ def read_pvd(path: str | os.PathLike) -> list[tuple[float, Path]]:
     root = ET.parse(path).getroot()
     return [(float(d.get("timestep")), path.parent / d.get("file"))
             for d in root.iter("DataSet")]
-
-
-def write_history_csv(path: str | os.PathLike, columns: dict[str, np.ndarray]) -> None:
-    """Write equal-length columns as a CSV file (atomically)."""
-    names = list(columns)
-    data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
-    lines = [",".join(names)] + [",".join(f"{v:.17g}" for v in row) for row in data]
-    _atomic_write_text(Path(path), "\n".join(lines) + "\n")
-
-
-def save_checkpoint(path: str | os.PathLike, state: dict) -> None:
-    """Save a dict of arrays and scalars as ``.npz``, atomically (temporary name, rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **state)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: str | os.PathLike) -> dict:
-    """Load a checkpoint written by :func:`save_checkpoint`."""
-    from femsand.errors import InputError
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"checkpoint file not found: {path}")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except Exception as exc:
-        raise InputError(f"cannot read checkpoint {path}: {exc}") from exc

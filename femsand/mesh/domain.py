@@ -349,3 +349,34 @@ def _check_mesh(mesh: MeshTri) -> None:
     if bad.any():
         i = int(np.nonzero(bad)[0][0])
         raise MeshError(f"{bad.sum()} degenerate (zero-area) triangle(s), first is triangle {i}")
+
+
+def open_part_weights(domain: Domain) -> dict[str, np.ndarray]:
+    """Per-node weights that split the open boundary into its named parts.
+
+    Every named boundary group with facets in the open part is one part; open facets
+    in no named group form the part ``"open"``.  A node shared by several parts is
+    split equally between them, so the parts add up to the whole outflow.
+    """
+    mesh = domain.mesh
+    n = mesh.p.shape[1]
+    open_f = domain.open_facets
+    parts: dict[str, np.ndarray] = {}
+    covered = np.zeros(0, dtype=np.int64)
+    for name, facets in sorted(domain.groups.items()):
+        f = np.intersect1d(facets, open_f)
+        if f.size:
+            parts[name] = np.unique(mesh.facets[:, f])
+            covered = np.union1d(covered, f)
+    rest = np.setdiff1d(open_f, covered)
+    if rest.size or not parts:
+        parts["open"] = np.unique(mesh.facets[:, rest])
+    count = np.zeros(n)
+    for nodes in parts.values():
+        count[nodes] += 1
+    weights = {}
+    for name, nodes in parts.items():
+        w = np.zeros(n)
+        w[nodes] = 1.0 / count[nodes]
+        weights[name] = w
+    return weights

@@ -1,60 +1,27 @@
-"""Time stepping helpers: the step sequence and the progress display."""
+"""The step schedule of a run: the times steps must land on, and the step-size control.
+
+A run advances from mark to mark: the fixed-step grid (``dt`` given), the event times,
+the ``save_at`` times and ``t_end``.  Between marks the step size is either the fixed
+``dt`` or chosen by :class:`AdaptiveSteps` from the model's local error estimate.
+"""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from dataclasses import dataclass
-from typing import Any
-
 from femsand.errors import InputError
 
-#: Marks an :class:`Event` field that leaves the model unchanged.
-KEEP: Any = "keep"
+__all__ = ["time_grid", "with_event_times", "Schedule", "FixedSteps", "AdaptiveSteps"]
 
 
-@dataclass(frozen=True)
-class Event:
-    """A change of the model at time ``time``: an avalanche trigger or a source switch.
-
-    The step that starts at ``time`` projects onto the new admissible set, i.e. the
-    pile slides instantaneously to the nearest admissible surface (Prigozhin 1994;
-    Evans, Feldman and Gariepy 1997), and the output after that step shows the jump.
-
-    Parameters
-    ----------
-    time : float
-        When the change happens (``> 0``); it is added to the step sequence.
-    k : float, array or callable, optional
-        New tangent of the angle of repose (e.g. a drop after wetting or vibration).
-    open, wall : boundary specifications, optional
-        New open / wall parts (as for :class:`~femsand.mesh.domain.Domain`); e.g.
-        ``open="all"`` when a retaining wall is removed.
-    source : Source or anything ``as_source`` takes, optional
-        New source (``None`` switches every source off).
-    """
-
-    time: float
-    k: Any = KEEP
-    open: Any = KEEP
-    wall: Any = KEEP
-    source: Any = KEEP
-
-    def __post_init__(self):
-        if not isinstance(self.time, (int, float, np.floating)) or not math.isfinite(self.time) \
-                or self.time <= 0:
-            raise InputError(f"event time must be a positive finite number, got {self.time!r}")
-
-
-def with_event_times(times: np.ndarray, events: list[Event]) -> np.ndarray:
-    """The step sequence ``times`` with every event time inside ``(0, t_end)`` added."""
-    extra = [e.time for e in events if 0 < e.time < times[-1]]
-    allt = np.unique(np.concatenate((times, extra)))
-    # drop steps shorter than 1e-9 of the step size that an event time would create
-    keep = np.concatenate(([True], np.diff(allt) > 1e-9 * max(np.diff(times).max(), 1e-300)))
-    return allt[keep]
+def _positive(name: str, v) -> float:
+    if not isinstance(v, (int, float, np.floating, np.integer)) or isinstance(v, bool) \
+            or not math.isfinite(v) or v <= 0:
+        raise InputError(f"{name} must be a positive finite number, got {v!r}")
+    return float(v)
 
 
 def time_grid(t_end: float, dt: float) -> np.ndarray:
@@ -64,37 +31,150 @@ def time_grid(t_end: float, dt: float) -> np.ndarray:
     ------
     InputError
         If ``t_end`` or ``dt`` is not a positive finite number.
+
+    Examples
+    --------
+    >>> time_grid(1.0, 0.3).tolist()
+    [0.0, 0.3, 0.6, 0.9, 1.0]
     """
-    for name, v in (("t_end", t_end), ("dt", dt)):
-        if not isinstance(v, (int, float, np.floating, np.integer)) or isinstance(v, bool) \
-                or not math.isfinite(v) or v <= 0:
-            raise InputError(f"{name} must be a positive finite number, got {v!r}")
+    t_end, dt = _positive("t_end", t_end), _positive("dt", dt)
     n = max(1, math.ceil(t_end / dt - 1e-9))
-    times = np.arange(n + 1) * float(dt)
-    times[-1] = float(t_end)
+    times = np.arange(n + 1) * dt
+    times[-1] = t_end
     if n > 1 and times[-1] - times[-2] < 1e-9 * dt:
         times = np.delete(times, -2)
     return times
 
 
-class Progress:
-    """A tqdm progress bar over model time, or nothing when ``enabled`` is False."""
+def with_event_times(times: np.ndarray, events) -> np.ndarray:
+    """The step sequence ``times`` with every event time inside ``(0, t_end)`` added."""
+    extra = [e.time for e in events if 0 < e.time < times[-1]]
+    allt = np.unique(np.concatenate((times, extra)))
+    # drop steps shorter than 1e-9 of the step size that an event time would create
+    keep = np.concatenate(([True], np.diff(allt) > 1e-9 * max(np.diff(times).max(), 1e-300)))
+    return allt[keep]
 
-    def __init__(self, t_end: float, enabled: bool, desc: str = "femsand"):
-        self.bar = None
-        if enabled:
-            from tqdm.auto import tqdm
 
-            self.bar = tqdm(total=float(t_end), desc=desc, unit="t", leave=True,
-                            bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g} [{elapsed}<{remaining}]{postfix}")
-        self.t = 0.0
+@dataclass
+class Schedule:
+    """The marks of a run: every time a step must end exactly on.
 
-    def update(self, t: float, **info) -> None:
-        if self.bar is not None:
-            self.bar.update(t - self.t)
-            self.bar.set_postfix(info, refresh=False)
-        self.t = t
+    Parameters
+    ----------
+    marks : ndarray
+        Increasing times in ``(0, t_end]``, the last one ``t_end``.
+    save_at : ndarray
+        The marks at which the state is kept in ``result.snapshots``.
+    dt : float or None
+        The fixed step, or None for adaptive steps.
+    """
 
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
+    marks: np.ndarray
+    save_at: np.ndarray
+    dt: float | None
+
+    @classmethod
+    def build(cls, t_end: float, dt: float | None, events=(), save_at=()) -> "Schedule":
+        """Marks from a fixed-step grid (or just ``t_end``), event and save times.
+
+        Raises
+        ------
+        InputError
+            For a non-positive ``t_end`` or ``dt``, or ``save_at`` times outside
+            ``(0, t_end]``.
+        """
+        grid = time_grid(t_end, dt if dt is not None else t_end)
+        t_end = float(grid[-1])
+        save = np.unique(np.atleast_1d(np.asarray(save_at, dtype=float)))
+        if np.any(~np.isfinite(save)) or np.any(save <= 0) or np.any(save > t_end):
+            raise InputError(f"save_at times must lie in (0, t_end = {t_end:g}], "
+                             f"got {save.tolist()}")
+        base = grid if dt is not None else np.array([0.0, t_end])
+        marks = with_event_times(np.unique(np.concatenate((base, save))), list(events))
+        return cls(marks=marks[1:], save_at=save, dt=None if dt is None else float(dt))
+
+    @property
+    def t_end(self) -> float:
+        return float(self.marks[-1])
+
+    def index_after(self, t: float) -> int:
+        """Index of the first mark later than ``t`` (to round-off)."""
+        return int(np.searchsorted(self.marks, t + 1e-12 * max(self.t_end, 1.0), side="right"))
+
+    def is_save_time(self, t: float) -> bool:
+        return bool(np.any(np.abs(self.save_at - t) <= 1e-12 * max(self.t_end, 1.0)))
+
+    def continues(self, taken: np.ndarray, dt: float | None) -> str | None:
+        """Why a run that took the steps ending at ``taken`` cannot go on under this
+        schedule (None when it can).
+
+        It can when the step mode and size agree and every mark up to the last time
+        taken was a step end of the earlier run: then the earlier steps are the first
+        steps of this schedule and the run continues, to a later ``t_end`` too.
+        """
+        if (dt is None) != (self.dt is None) or (dt is not None and
+                                                  not math.isclose(dt, self.dt, rel_tol=1e-12)):
+            old = "adaptive" if dt is None else f"dt = {dt:g}"
+            new = "adaptive" if self.dt is None else f"dt = {self.dt:g}"
+            return f"it was run with {old} steps, not {new}"
+        t = float(taken[-1])
+        if t > self.t_end * (1 + 1e-12):
+            return f"it already reached t = {t:g}, beyond t_end = {self.t_end:g}"
+        tol = 1e-12 * max(self.t_end, 1.0)
+        passed = self.marks[self.marks <= t + tol]
+        missing = [float(m) for m in passed if np.min(np.abs(taken - m)) > tol]
+        if missing:
+            return (f"no step of it ended at t = {missing[0]:g}, a step end of this run "
+                    "(t_end, dt, events or save_at differ)")
+        return None
+
+
+@dataclass
+class FixedSteps:
+    """Steps of size ``dt`` (shorter to land on marks).
+
+    A step the model could not complete is retried with half the size, then the size
+    doubles back to ``dt`` over the next steps.
+    """
+
+    dt: float
+    dt_min: float
+
+    def first(self) -> float:
+        return self.dt
+
+    def accepted(self, step: float, tau: float, error: float, landed: bool) -> float:
+        return min(self.dt, 2.0 * step)
+
+    def rejected(self, tau: float, converged: bool, error: float) -> float:
+        return 0.5 * tau
+
+
+@dataclass
+class AdaptiveSteps:
+    r"""Step size from the normalised local error estimate ``e`` (accept when ``e <= 1``).
+
+    After an accepted step the size is multiplied by :math:`0.9 / \sqrt{e}`, kept when
+    that factor lies in ``[1, 1.2]`` (to reuse the Newton matrix) and limited to
+    ``[0.2, 4]``; after a rejection by :math:`\max(0.1, \min(0.5, 0.9/\sqrt e))`, and a
+    step whose solver failed is retried with a quarter of the size.  (The square root:
+    the estimate of backward Euler's local error is second order in the step.)
+    """
+
+    dt0: float
+    dt_max: float
+    dt_min: float
+
+    def first(self) -> float:
+        return self.dt0
+
+    def accepted(self, step: float, tau: float, error: float, landed: bool) -> float:
+        fac = 0.9 / math.sqrt(max(error, 1e-8))
+        fac = 1.0 if 1.0 <= fac <= 1.2 else min(4.0, max(0.2, fac))
+        # a step cut short to land on a mark does not shrink the next one
+        return min(self.dt_max, max(step, tau) * fac if landed else tau * fac)
+
+    def rejected(self, tau: float, converged: bool, error: float) -> float:
+        if not converged:
+            return 0.25 * tau
+        return tau * max(0.1, min(0.5, 0.9 / math.sqrt(error)))

@@ -1,0 +1,337 @@
+r"""The run engine: one time loop for every model.
+
+The engine owns the schedule (fixed or adaptive steps, marks from ``save_at`` and
+events), the events, checkpoints with resume (to a later ``t_end`` too) and Ctrl-C,
+and the trackers (VTU / PVD series, history CSV, checkpoint, progress bar, user
+callback).  A model supplies its state, one step, its output fields and its record:
+
+``space``, ``domain``, ``h0``
+    The P1 space, the domain at ``t = 0`` and the support.
+``name`` : str
+    Label of the progress bar.
+``adaptive`` : bool
+    Whether ``advance(..., estimate=True)`` gives a local error estimate
+    (adaptive steps need it).
+``history_columns`` : tuple of str
+    Keys of ``record`` that go into the history CSV besides the volume.
+``initial_configuration`` : Configuration
+    Boundary parts, ``k`` and source at ``t = 0``.
+``check_configuration(cfg, when)``, ``configure(cfg)``
+    Validate a configuration (raise :class:`~femsand.errors.InputError`) and switch
+    to it (events, and back to the initial one after the run).
+``begin_run()``
+    Forget what earlier runs left (warm starts, reused factorisations).
+``initial_state() -> dict``
+    The state at ``t = 0`` (arrays by name, ``"h"`` among them).
+``advance(state, t, dt, estimate) -> StepOutcome``
+    One step.  A failure the engine may retry with a smaller step is returned as
+    ``converged=False``; a failure it may not is raised as
+    :class:`~femsand.errors.ConvergenceError`.
+``record(state) -> dict``
+    Diagnostics of a time level: ``volume``, ``stored_volume``, ``max_slope_ratio``
+    and the model's own.
+``fields(state, outcome=None) -> (point_data, cell_data)``
+    What each VTU frame holds.
+``callback_args(state)``, ``snapshot(state)``
+    What a user callback receives after ``t`` and what ``save_at`` keeps after ``t``.
+``solver_memory() -> dict``, ``restore_solver_memory(d)``
+    Arrays a checkpoint keeps so that a resumed run repeats the uninterrupted one.
+``make_result(**run) -> RunResult``
+    The model's result from the engine's record.
+
+Mass balance: every step reports the volume its sources delivered (``inflow``) and the
+volume that left through each node of the open boundary (``outflow``); the engine
+accumulates both, in total and per open boundary part.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from femsand.errors import ConvergenceError, InputError
+from femsand.io.checkpoint import load_checkpoint, save_checkpoint
+from femsand.mesh.domain import open_part_weights
+from femsand.run.events import event_configurations
+from femsand.run.history import History
+from femsand.run.schedule import AdaptiveSteps, FixedSteps, Schedule
+from femsand.run.trackers import (CallbackTracker, CheckpointTracker, ProgressTracker,
+                                  SeriesTracker)
+
+__all__ = ["StepOutcome", "RunState", "run_model"]
+
+
+@dataclass
+class StepOutcome:
+    """What one step attempt of a model returns.
+
+    Attributes
+    ----------
+    state : dict of str -> ndarray
+        The state at the end of the step (ignored when not converged).
+    converged : bool
+        False when the model could not complete the step (the engine retries it with
+        a smaller step).
+    error : float
+        Normalised local error estimate (accepted when ``<= 1``; NaN if not estimated).
+    inflow : float
+        Volume the sources delivered during the step.
+    outflow : ndarray (N,)
+        Volume that left through each open-boundary node during the step.
+    iterations, linear_solves, factorizations : int
+        Work of the attempt.
+    residual : float
+        Final residual of the solver (reported when a step fails).
+    info : dict
+        Anything the model's ``fields`` can reuse (e.g. evaluated terms).
+    """
+
+    state: dict
+    converged: bool = True
+    error: float = float("nan")
+    inflow: float = 0.0
+    outflow: np.ndarray | None = None
+    iterations: int = 0
+    linear_solves: int = 0
+    factorizations: int = 0
+    residual: float = float("nan")
+    info: dict = field(default_factory=dict)
+
+
+@dataclass
+class RunState:
+    """Where a run stands: what the trackers see and what a checkpoint keeps."""
+
+    model: object
+    schedule: Schedule
+    state: dict
+    history: History
+    step: float
+    snapshots: list = field(default_factory=list)
+    series: SeriesTracker | None = None
+    finished: bool = False
+
+    @property
+    def t(self) -> float:
+        return self.history.t
+
+    def save(self, path) -> None:
+        """Write a checkpoint of the last complete step (atomically)."""
+        data = {"model": np.array(type(self.model).__name__), "t": self.t, "step": self.step,
+                "dt": np.nan if self.schedule.dt is None else self.schedule.dt}
+        data.update({f"state:{k}": v for k, v in self.state.items()})
+        data.update({f"memory:{k}": v for k, v in self.model.solver_memory().items()})
+        data.update(self.history.to_arrays())
+        if self.snapshots:
+            data["snap:t"] = np.array([s[0] for s in self.snapshots])
+            for i in range(1, len(self.snapshots[0])):
+                data[f"snap:{i}"] = np.array([s[i] for s in self.snapshots])
+        if self.series is not None:       # the frames of the time levels recorded only
+            entries = self.series.entries[:self.history.accepted + 1]
+            data["pvd_times"] = np.array([e[0] for e in entries])
+            data["pvd_files"] = np.array([e[1] for e in entries], dtype=str)
+        save_checkpoint(path, data)
+
+
+def _restore(path, model, schedule: Schedule, parts: list[str], fresh: dict):
+    """History, state, snapshots, step size, solver memory and series entries of a
+    checkpoint, checked against the model and the schedule."""
+    d = load_checkpoint(path)
+    if "model" not in d or str(d["model"]) != type(model).__name__:
+        what = str(d["model"]) if "model" in d else "another program"
+        raise InputError(f"checkpoint {path} was written by {what}, not "
+                         f"{type(model).__name__}")
+    state = {k[6:]: v for k, v in d.items() if k.startswith("state:")}
+    for k, v in fresh.items():
+        if k not in state or state[k].shape != v.shape:
+            got = state[k].shape if k in state else "nothing"
+            raise InputError(f"checkpoint {path} was written for another mesh ({k!r} has "
+                             f"shape {got}, this model's {v.shape})")
+    history = History.from_arrays(d)
+    if history.parts != parts:
+        raise InputError(f"checkpoint {path} has other open boundary parts "
+                         f"{history.parts}, this run {parts}")
+    dt = None if np.isnan(d["dt"]) else float(d["dt"])
+    why = schedule.continues(np.asarray(history.levels["times"]), dt)
+    if why:
+        raise InputError(f"checkpoint {path} was written for other times: {why}; resume "
+                         "with the same dt, events and save_at (t_end may be later)")
+    snapshots = []
+    if "snap:t" in d:
+        cols = [d["snap:t"].tolist()] + [list(d[f"snap:{i}"]) for i in range(1, 1 + sum(
+            k.startswith("snap:") and k != "snap:t" for k in d))]
+        snapshots = [tuple(s) for s in zip(*cols)]
+    memory = {k[7:]: v for k, v in d.items() if k.startswith("memory:")}
+    entries = (list(zip(d["pvd_times"].tolist(), d["pvd_files"].tolist()))
+               if "pvd_files" in d else None)
+    return state, history, snapshots, float(d["step"]), memory, entries
+
+
+def _positive_int(v, name: str) -> int:
+    if isinstance(v, bool) or int(v) != v or v < 1:
+        raise InputError(f"{name} must be a positive integer, got {v!r}")
+    return int(v)
+
+
+def run_model(model, t_end: float, dt: float | None = None, *, output: str | None = None,
+              progress: bool = False, callback=None, events=None, save_at=(),
+              checkpoint: str | None = None, checkpoint_every: int = 10,
+              resume: str | None = None, dt0: float | None = None,
+              dt_max: float | None = None):
+    """Integrate ``model`` from its initial state (or a checkpoint) to ``t_end``.
+
+    Parameters
+    ----------
+    model
+        A model with the interface described in :mod:`femsand.run.engine`.
+    t_end : float
+        Final time.
+    dt : float, optional
+        Fixed step (shortened to land on ``t_end``, event and ``save_at`` times).  None:
+        adaptive steps from the model's error estimate (``model.adaptive``).
+    output : str, optional
+        Prefix of the VTK series: ``"out/run"`` writes ``out/run.pvd``, one VTU per
+        accepted step (``t = 0`` included) in ``out/run/`` and ``out/run.csv``.
+    progress : bool
+        Show a progress bar.
+    callback : callable, optional
+        Called as ``callback(t, *model.callback_args(state))`` after every step.
+    events : sequence of Event, optional
+        Changes of ``k``, of the open / wall parts or of the source during the run.
+    save_at : sequence of float
+        Times the steps land on exactly; the states there go to ``result.snapshots``.
+    checkpoint : str, optional
+        ``.npz`` file written every ``checkpoint_every`` accepted steps, at the end, on
+        Ctrl-C and before a solver error is raised.
+    resume : str, optional
+        Checkpoint to continue from: same model, mesh, ``dt`` (or adaptive steps),
+        events and ``save_at``; ``t_end`` may be later than the one it was written for
+        (the run is then extended).  The output series is continued in place.
+    dt0, dt_max : float, optional
+        First and largest adaptive step (defaults ``1e-6 t_end`` and ``t_end / 20``).
+
+    Returns
+    -------
+    RunResult
+        The model's result (see ``model.make_result``).
+
+    Raises
+    ------
+    InputError
+        For bad times, events or checkpoints, before any step.
+    ConvergenceError
+        When a step fails and cannot be retried (the message names the step, the time
+        and the residual reached).
+    """
+    events = list(events or [])
+    configs = event_configurations(model.initial_configuration, events, model.space,
+                                   model.check_configuration)
+    if dt is None and not model.adaptive:
+        raise InputError(f"{type(model).__name__} needs a step: pass dt")
+    schedule = Schedule.build(t_end, dt, events, save_at)
+    every = _positive_int(checkpoint_every, "checkpoint_every")
+    t_end = schedule.t_end
+    dt_min = 1e-10 * t_end
+    if dt is None:
+        control = AdaptiveSteps(dt0 or 1e-6 * t_end, dt_max or t_end / 20.0, dt_min)
+    else:
+        control = FixedSteps(float(dt), dt_min)
+    names: dict = {}
+    for dom in [model.initial_configuration.domain] + [c.domain for _, c in configs]:
+        names.update(dict.fromkeys(open_part_weights(dom)))
+    parts = list(names)
+
+    model.configure(model.initial_configuration)
+    model.begin_run()
+    state = model.initial_state()
+    history = History(parts)
+    history.start(0.0, model.record(state))
+    run = RunState(model=model, schedule=schedule, state=state, history=history,
+                   step=control.first())
+    pending = list(configs)
+    memory, entries = {}, None
+    if resume is not None:
+        (run.state, run.history, run.snapshots, run.step, memory,
+         entries) = _restore(resume, model, schedule, parts, state)
+        run.step = min(run.step, control.first()) if dt is not None else run.step
+        tol = 1e-9 * run.step
+        while pending and pending[0][0].time < run.t - tol:     # passed: applied already
+            model.configure(pending.pop(0)[1])
+        model.restore_solver_memory(memory)
+    trackers = []
+    if output:
+        run.series = SeriesTracker(output, model.space.mesh, entries)
+        trackers.append(run.series)
+    if checkpoint:
+        trackers.append(CheckpointTracker(checkpoint, every))
+    if callback is not None:
+        trackers.append(CallbackTracker(callback))
+    trackers.append(ProgressTracker(t_end, progress, desc=model.name))
+    imark = schedule.index_after(run.t)
+    tic = time.perf_counter()
+    try:
+        for tr in trackers:
+            tr.start(run)
+        weights = open_part_weights(model.domain)
+        while imark < schedule.marks.size:
+            t = run.t
+            while pending and pending[0][0].time <= t + 1e-9 * run.step:
+                model.configure(pending.pop(0)[1])
+                weights = open_part_weights(model.domain)
+            target = float(schedule.marks[imark])
+            tau = min(run.step, target - t)
+            if target - t - tau < 1e-3 * tau:       # do not leave a sliver before a mark
+                tau = target - t
+            t0 = time.perf_counter()
+            try:
+                outcome = model.advance(run.state, t, tau, estimate=dt is None)
+            except ConvergenceError as exc:
+                if checkpoint:
+                    run.save(checkpoint)
+                raise ConvergenceError(
+                    f"step {run.history.accepted + 1} (t = {t:.6g} -> {t + tau:.6g}, "
+                    f"dt = {tau:.3g}): {exc}", residual=exc.residual,
+                    iterations=exc.iterations) from exc
+            seconds = time.perf_counter() - t0
+            run.history.attempt(outcome)
+            if not outcome.converged or (dt is None and outcome.error > 1.0):
+                run.history.reject()
+                run.step = control.rejected(tau, outcome.converged, outcome.error)
+                if run.step < dt_min:
+                    if checkpoint:
+                        run.save(checkpoint)            # the last good state
+                    what = ("the solver did not converge" if not outcome.converged else
+                            f"error estimate {outcome.error:.3g} > 1")
+                    raise ConvergenceError(
+                        f"step {run.history.accepted + 1} from t = {t:.6g} with dt = "
+                        f"{tau:.3g} failed ({what}; residual {outcome.residual:.3e} after "
+                        f"{outcome.iterations} iterations) and the next step would be below "
+                        f"dt_min = {dt_min:.2g}", residual=outcome.residual,
+                        iterations=outcome.iterations)
+                continue
+            landed = tau == target - t
+            t_new = target if landed else t + tau
+            run.state = outcome.state
+            run.history.accept(t_new, tau, outcome, weights, seconds, model.record(run.state))
+            if landed:
+                if schedule.is_save_time(t_new):
+                    run.snapshots.append((t_new, *model.snapshot(run.state)))
+                imark += 1
+            run.step = control.accepted(run.step, tau, outcome.error, landed)
+            run.finished = imark == schedule.marks.size
+            for tr in trackers:
+                tr.after_step(run, outcome)
+    except KeyboardInterrupt:
+        if checkpoint:
+            run.save(checkpoint)
+        raise
+    finally:
+        for tr in trackers:
+            tr.close()
+        model.configure(model.initial_configuration)
+    arrays = run.history.arrays()
+    return model.make_result(**arrays, state=run.state, snapshots=run.snapshots,
+                             seconds=time.perf_counter() - tic,
+                             output=run.series.pvd if run.series else None)
