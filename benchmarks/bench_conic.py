@@ -232,7 +232,7 @@ def main(argv=None):
     THREADS = args.threads
     import femsand  # noqa: F401
     limit_threads(args.threads)
-    from femsand.solvers.ipm import cholmod_available
+    from femsand.solvers.newton import cholmod_available
 
     t_all = time.perf_counter()
     cases, sizes = [c.strip() for c in args.cases.split(",")], _levels(args.sizes)

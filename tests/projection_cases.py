@@ -12,7 +12,7 @@ import pytest
 import scipy.sparse as sp
 import skfem
 
-from femsand.solvers.ipm import solve_clarabel
+from femsand.solvers.clarabel import solve_clarabel
 from femsand.solvers.projection import ProjectionProblem
 
 

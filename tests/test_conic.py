@@ -8,7 +8,8 @@ import skfem
 
 from projection_cases import CASES, check_kkt, make_problem, point_load
 
-from femsand.solvers.ipm import solve_clarabel, solve_ipm
+from femsand.solvers.clarabel import solve_clarabel
+from femsand.solvers.ipm import solve_ipm
 from femsand.solvers.newton import CHOLMOD_BINDINGS, _binding_available
 from femsand.errors import ConvergenceError
 from femsand.solvers.projection import ProjectionProblem

@@ -29,7 +29,9 @@ import scipy.sparse as sp
 from femsand.analysis import diagnostics
 from femsand.solvers.al import solve_al
 from femsand.solvers.alg2 import solve_alg2
-from femsand.solvers.ipm import cholmod_available, solve_clarabel, solve_ipm
+from femsand.solvers.clarabel import solve_clarabel
+from femsand.solvers.ipm import solve_ipm
+from femsand.solvers.newton import cholmod_available
 from femsand.mesh.domain import Domain
 from femsand.errors import ConvergenceError, InputError
 from femsand.mesh.p1 import P1Space, p1_space

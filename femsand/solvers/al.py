@@ -58,6 +58,8 @@ down on the walled bin).  The interior point remains the recommended projection 
 
 from __future__ import annotations
 
+import logging
+
 import time
 
 import numpy as np
@@ -67,6 +69,8 @@ from femsand.errors import ConvergenceError
 from femsand.solvers.newton import NewtonCache
 from femsand.solvers.projection import (ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals,
                          warm_state)
+
+log = logging.getLogger(__name__)
 
 __all__ = ["solve_al", "default_al_penalty"]
 
@@ -193,7 +197,7 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 5
         residual less than fourfold (at most ``1e8`` times the initial ``r``); ``1`` keeps
         ``r`` fixed.
     verbose : bool, optional
-        Print one line per Newton step.
+        Log one line per Newton step (logger ``femsand.solvers.al``, level INFO).
 
     Returns
     -------
@@ -259,7 +263,7 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 5
         pres = float(np.sqrt(np.sum(area * ((px - lx) ** 2 + (py - ly) ** 2)))) / (r * knorm)
         hist.append((pres, dres, r))
         if verbose:
-            print(f"al {iters:3d}  pres {pres:.2e}  dres {dres:.2e}  r {r:.2e}")
+            log.info("al %3d  pres %.2e  dres %.2e  r %.2e", iters, pres, dres, r)
         if dres <= tol and pres <= tol:
             status = "solved"
             break
