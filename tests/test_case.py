@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import meshio
 import numpy as np
 import pytest
 
@@ -26,6 +27,14 @@ def test_shipped_case_runs_from_the_cli(case, tmp_path, capsys):
     assert len(hist) == len(entries)
     parts = [n for n in hist.dtype.names if n.startswith("outflow")]
     assert np.allclose(sum(hist[n] for n in parts[1:]), hist["outflow"], rtol=1e-10, atol=1e-14)
+    # independent of the balance: the inflow is what the sources deliver, the outflow
+    # never decreases, and the final surface is admissible (the BCRE model's upwinded
+    # exchange holds the slope to k (1 + O(1/p)), p = 1000)
+    assert np.all(np.diff(hist["outflow"]) >= -1e-12)
+    last = meshio.read(entries[-1][1])
+    slope, k = last.cell_data["slope"][0], last.cell_data["k"][0]
+    assert np.all(slope <= k * (1.01 if c.model.get("type") == "bcre" else 1 + 1e-6))
+    assert last.point_data["thickness"].min() >= -1e-9
 
 
 def test_resume_from_cli_continues_the_series(tmp_path, capsys):

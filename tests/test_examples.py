@@ -6,7 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import femsand as fs
+from femsand.analysis import analytic
 from femsand.io.vtk import read_pvd
+from femsand.mesh.p1 import p1_space
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 NAMES = ["cone_on_disk", "roof_table", "bin_walls", "lshape_table", "windrow", "avalanche",
@@ -35,6 +38,64 @@ def test_example_writes_vtk_and_pictures(name, tmp_path):
     pngs = list(tmp_path.glob("*.png"))
     assert pngs and all(_not_blank(p) for p in pngs), pngs
     assert res.balance_error.max() < 1e-8
+    # the admissible set holds at every step
+    assert res.max_slope_ratio.max() <= 1 + 1e-6 and res.min_thickness.min() >= -1e-9
+    CHECKS[name](res)
+
+
+def _roof(res, w: float, k: float):
+    """A full open table: h = k d and outflow = w |Omega| t - k int d, d and its integral
+    from the exact distance (P1 interpolant, independent of the solver)."""
+    dom = res.domain
+    x, y = dom.mesh.p
+    d = analytic.open_distance(dom, x, y)
+    S = p1_space(dom.mesh)
+    assert np.abs(res.h - k * d).max() < 1.5 * dom.mesh_size
+    exact_out = w * S.area.sum() * res.times[-1] - k * S.integrate(d)
+    assert res.outflow[-1] == pytest.approx(exact_out, rel=0.02)
+
+
+def _cone(res):
+    # a point source Q = 1, k = 1 grows pi H^3 / 3 = t until the foot reaches r = 0.9
+    H = analytic.cone_height(res.times[-1])
+    assert res.h.max() == pytest.approx(H, rel=0.1)
+    assert np.abs(res.outflow).max() < 1e-9 and res.volume[-1] == pytest.approx(res.times[-1])
+
+
+def _below_roof(res, k):
+    """Every admissible surface lies below the roof k d (d: distance to the open part)."""
+    dom = res.domain
+    x, y = dom.mesh.p
+    assert np.all(res.h <= k * analytic.open_distance(dom, x, y) + 1e-9)
+
+
+def _avalanche(res):
+    # after every wall is removed the pile lies below the roof of the open bin
+    x, y = res.domain.mesh.p
+    d = analytic.open_distance(fs.Domain(res.domain.mesh, open="all"), x, y)
+    assert np.all(res.h <= 0.8 * d + 1e-9)
+    assert res.volume[-1] < 0.8 * res.volume[int(np.searchsorted(res.times, 1.6 - 1e-9))]
+
+
+def _parts(res):
+    # the source sits at distance 0.4 from the bottom edge, 0.6 from the left one and 1.4
+    # from the right one: most material leaves over the bottom
+    last = {k: v[-1] for k, v in res.outflow_by_part.items()}
+    assert max(last, key=last.get) == "bottom" and last["bottom"] > last["left"] > last["right"]
+    _below_roof(res, 1.0)
+
+
+CHECKS = {
+    "cone_on_disk": _cone,
+    "roof_table": lambda r: _roof(r, 1.0, 1.0),
+    "lshape_table": lambda r: _roof(r, 1.0, 1.0),
+    "bin_walls": lambda r: _below_roof(r, 0.8),
+    "windrow": lambda r: (_below_roof(r, 0.7),
+                          np.testing.assert_allclose(r.inflow[-1], 0.4 * r.times[-1],
+                                                     rtol=1e-9)),
+    "avalanche": _avalanche,
+    "outflow_parts": _parts,
+}
 
 
 def test_every_example_is_tested():

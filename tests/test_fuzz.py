@@ -63,6 +63,13 @@ def _one_step(dom, **kw):
     return model.run(t_end=0.1, dt=0.1)
 
 
+def _admissible(res):
+    """The constraint and h >= h0, which the solver could violate; and a uniform source
+    w = 1 for 0.1 raises no point above w t (the unconstrained growth)."""
+    assert res.max_slope_ratio.max() <= 1 + 1e-6 and res.min_thickness.min() >= -1e-9
+    assert res.thickness.max() <= 0.1 * (1 + 1e-6)
+
+
 @FUZZ
 @given(n=st.integers(3, 40), seed=st.integers(0, 10_000), kind=st.sampled_from(MUTATIONS))
 def test_fuzzed_meshes(n, seed, kind):
@@ -79,6 +86,7 @@ def test_fuzzed_meshes(n, seed, kind):
         return
     assert kind in ("none", "inverted", "duplicate_node")
     assert np.isfinite(res.h).all() and res.balance_error.max() < 1e-8
+    _admissible(res)
 
 
 @FUZZ
@@ -99,6 +107,7 @@ def test_fuzzed_boundary_specs(spec, other):
     assert dom.open_facets.size + dom.wall_facets.size == mesh.boundary_facets().size
     res = _one_step(dom)
     assert res.balance_error.max() < 1e-8
+    _admissible(res)
 
 
 @FUZZ
@@ -116,3 +125,4 @@ def test_fuzzed_fields_sources_and_times(k, support, rate, center, t_end, dt):
     except fs.FemsandError:
         return
     assert np.isfinite(res.h).all()
+    assert res.max_slope_ratio.max() <= 1 + 1e-6 and res.min_thickness.min() >= -1e-9

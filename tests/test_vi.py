@@ -77,6 +77,9 @@ def test_closed_container_conserves_volume_exactly():
         t_end=1.0, dt=0.1)
     np.testing.assert_allclose(res.volume, res.inflow, rtol=1e-10, atol=1e-14)
     assert np.all(res.outflow == 0.0)
+    # the balance above holds by the correction along the constants; what the solver
+    # itself got wrong before it is the drift: the dual residual (tol 1e-10) bounds it
+    assert np.abs(res.volume_drift).max() < 1e-8 * 0.1     # measured 1.2e-13
     _check_admissible(res)
     # floor covered at t = 1: h = c - k |x|, with c fixed by the volume
     x, y = dom.mesh.p
@@ -157,6 +160,7 @@ def test_thousand_steps_in_a_closed_box_conserve_volume():
     res = fs.VariationalModel(dom, k=1.0, source=src).run(t_end=1.0, dt=1e-3)
     assert len(res.times) == 1001
     np.testing.assert_allclose(res.volume, res.inflow, rtol=1e-10, atol=1e-15)
+    assert np.abs(res.volume_drift).max() < 1e-8 * 1e-3    # measured 1.1e-14
     _check_admissible(res)
 
 
@@ -175,3 +179,19 @@ def test_auto_solver_warns_once_when_only_superlu(monkeypatch):
         assert vi.auto_solver(vi.SUPERLU_IPM_LIMIT + 1) == "clarabel"   # once only
     monkeypatch.setattr(vi, "cholmod_available", lambda: True)
     assert vi.auto_solver(10 * vi.SUPERLU_IPM_LIMIT) == "ipm"
+
+
+def test_flux_through_the_open_boundary_converges_to_the_outflow():
+    # steady roof on the open unit disc under w = 1: the integral of q.n over Gamma1
+    # (the multiplier, per triangle) against the outflow from the reaction of the
+    # Dirichlet rows, two independent numbers; measured 0.70, 0.23, 0.086, 0.029
+    dom = fs.Domain.disk(1.0, h=0.2)
+    errs = []
+    for _ in range(4):
+        res = fs.VariationalModel(dom, k=1.0, source=1.0).run(t_end=1.5, dt=0.5)
+        rate = (res.outflow[-1] - res.outflow[-2]) / 0.5
+        assert rate == pytest.approx(dom.area, rel=1e-8)        # full: out = in
+        errs.append(abs(fs.diagnostics.open_boundary_flux(dom, res.flux) / rate - 1))
+        dom = dom.refined()
+    orders = np.log2(np.array(errs[:-1]) / errs[1:])
+    assert np.all(orders > 1.0) and errs[-1] < 0.05

@@ -58,3 +58,22 @@ def ring_mean_radial_flux(space: P1Space, flux: np.ndarray, edges: np.ndarray,
     area = np.bincount(ring[ok], weights=space.area[ok], minlength=len(edges) - 1)
     total = np.bincount(ring[ok], weights=(space.area * qr)[ok], minlength=len(edges) - 1)
     return total / np.maximum(area, 1e-300)
+
+
+def open_boundary_flux(domain, flux: np.ndarray) -> float:
+    r"""Rate at which the per-triangle flux ``q`` leaves through the open boundary,
+    :math:`\int_{\Gamma_1} q \cdot n \, ds` (``q`` of the triangle on each open facet).
+
+    Independent of the reaction-based outflow the models record: the two agree as the
+    mesh is refined (first order or better on the steady disc table).
+    """
+    mesh = domain.mesh
+    f = domain.open_facets
+    tri = mesh.f2t[0, f]
+    a, b = mesh.facets[:, f]
+    p = mesh.p
+    d = p[:, b] - p[:, a]
+    n = np.vstack((d[1], -d[0]))                      # normal scaled by the facet length
+    outward = ((0.5 * (p[:, a] + p[:, b]) - p[:, mesh.t[:, tri]].mean(axis=1)) * n).sum(0)
+    n *= np.sign(outward)
+    return float((np.asarray(flux)[tri] * n.T).sum())

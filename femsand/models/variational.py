@@ -90,6 +90,10 @@ class VariationalResult(RunResult):
         Final ``m = |q| / k`` per triangle.
     min_thickness : ndarray (S+1,)
         ``min (h - h0)`` at each time (``>= 0`` up to solver accuracy).
+    volume_drift : ndarray (S,)
+        In a closed container (walls only): what the solver's answer of each step
+        added to the volume beyond the step's inflow, before the exact correction along
+        the constants restored the balance (NaN where an open boundary exists).
     solver : str
         Backend of the projection step.
     """
@@ -97,6 +101,7 @@ class VariationalResult(RunResult):
     flux: np.ndarray
     m: np.ndarray
     min_thickness: np.ndarray
+    volume_drift: np.ndarray
     solver: str
 
 
@@ -238,10 +243,13 @@ class VariationalModel:
         h_new = h.copy()
         h_new[f] = sol.x
         h_new[d] = self.h0[d]
+        # what the solver's answer adds to the volume beyond the step's inflow
+        drift = float((M @ (h_new - h)).sum() - dt * F.sum())
         if d.size == 0:
             # walls only: constants are feasible directions (G 1 = 0); the exact
             # minimiser along them restores volume = inflow to round-off
-            h_new += (dt * F.sum() - (M @ (h_new - h)).sum()) / M.sum()
+            h_new -= drift / M.sum()
+        sol.residuals["volume_drift"] = drift
         lam = sol.lam
         # reaction on the Dirichlet rows = minus the volume leaving through Gamma1
         reaction = (M @ (h_new - h) - dt * F + S.Gx.T @ (S.area * lam[:, 0])
@@ -267,7 +275,9 @@ class VariationalModel:
                            inflow=float(dt * self.load(t, t + dt).sum()), outflow=out,
                            iterations=sol.iterations, linear_solves=sol.linear_solves,
                            factorizations=sol.linear_solves if self.solver in ("ipm", "al")
-                           else 0)
+                           else 0,
+                           record={"volume_drift": sol.residuals["volume_drift"]
+                                   if self.fixed.size == 0 else np.nan})
 
     def _m(self, flux: np.ndarray) -> np.ndarray:
         return np.hypot(flux[:, 0], flux[:, 1]) / self.k

@@ -84,6 +84,8 @@ class StepOutcome:
         Work of the attempt.
     residual : float
         Final residual of the solver (reported when a step fails).
+    record : dict of str -> float
+        Per-step diagnostics of the model, kept in the result under their names.
     info : dict
         Anything the model's ``fields`` can reuse (e.g. evaluated terms).
     """
@@ -97,6 +99,7 @@ class StepOutcome:
     linear_solves: int = 0
     factorizations: int = 0
     residual: float = float("nan")
+    record: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
 
 

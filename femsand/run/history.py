@@ -62,8 +62,8 @@ class History:
         self._level(t, outcome.inflow, by_part, record, outflow=float(out.sum()))
         for key, value in (("step_sizes", tau), ("iterations", outcome.iterations),
                            ("linear_solves", outcome.linear_solves), ("step_seconds", seconds),
-                           ("error_estimates", outcome.error)):
-            self.steps[key].append(value)
+                           ("error_estimates", outcome.error), *outcome.record.items()):
+            self.steps.setdefault(key, []).append(value)
 
     def _level(self, t, inflow, by_part, record, outflow: float = 0.0) -> None:
         lv = self.levels
@@ -94,7 +94,8 @@ class History:
     def arrays(self) -> dict[str, np.ndarray]:
         """Every column as an array: time levels, per-step columns, outflow per part."""
         out = {k: np.asarray(v, dtype=float) for k, v in self.levels.items()}
-        out.update({k: np.asarray(v, dtype=STEP_COLUMNS[k]) for k, v in self.steps.items()})
+        out.update({k: np.asarray(v, dtype=STEP_COLUMNS.get(k, float))
+                    for k, v in self.steps.items()})
         out["outflow_by_part"] = {p: np.asarray(v, dtype=float) for p, v in self.by_part.items()}
         out.update(self.totals, accepted=self.accepted)
         return out
@@ -116,7 +117,7 @@ class History:
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Everything, as flat arrays for a checkpoint."""
         d = {f"level:{k}": np.asarray(v, dtype=float) for k, v in self.levels.items()}
-        d.update({f"step:{k}": np.asarray(v, dtype=STEP_COLUMNS[k])
+        d.update({f"step:{k}": np.asarray(v, dtype=STEP_COLUMNS.get(k, float))
                   for k, v in self.steps.items()})
         d["part_names"] = np.array(self.parts, dtype=str)
         d["part_outflow"] = np.array([self.by_part[p] for p in self.parts], dtype=float
@@ -128,7 +129,7 @@ class History:
     def from_arrays(cls, d: dict) -> "History":
         h = cls([str(p) for p in d["part_names"]])
         h.levels = {k[6:]: v.tolist() for k, v in d.items() if k.startswith("level:")}
-        h.steps = {k: d[f"step:{k}"].tolist() for k in STEP_COLUMNS}
+        h.steps = {k[5:]: v.tolist() for k, v in d.items() if k.startswith("step:")}
         h.by_part = {p: d["part_outflow"][i].tolist() for i, p in enumerate(h.parts)}
         h.totals = {k: int(v) for k, v in zip(TOTALS, d["totals"])}
         return h
