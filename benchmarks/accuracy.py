@@ -14,8 +14,8 @@ import numpy as np
 
 import femsand as fs
 from femsand import analytic
-from femsand.mesh.p1 import p1_space
 from femsand.analysis.refinement import refinement_study
+from femsand.mesh.p1 import p1_space
 
 
 def roof(x, y, t):
@@ -46,31 +46,62 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--levels", type=int, default=4)
     L = ap.parse_args().levels
-    vi = lambda src: (lambda d: fs.VariationalModel(d, k=1.0, source=src))
+    vi = lambda src: lambda d: fs.VariationalModel(d, k=1.0, source=src)
     studies = [
-        ("open square table, uniform source, filling (t = 0.5): min(w t, k d)",
-         lambda: refinement_study(vi(1.0), fs.Domain.rectangle((-1, -1), (1, 1), h=0.125),
-                                  levels=L, t_end=0.5, dt=0.25, exact=roof)),
-        ("open square table, steady roof (t = 2): k d",
-         lambda: refinement_study(vi(1.0), fs.Domain.rectangle((-1, -1), (1, 1), h=0.125),
-                                  levels=L, t_end=2.0, dt=1.0, exact=roof)),
-        ("growing cone under a point source (t = 0.5)",
-         lambda: refinement_study(vi(fs.PointSource((0, 0), 1.0)), fs.Domain.disk(1.0, h=0.2),
-                                  levels=L, t_end=0.5, dt=0.25,
-                                  exact=lambda x, y, t: analytic.cone(x, y, t))),
-        ("BCRE nu = 0.2, lam = 0.02, self-convergence of h (fixed dt = 0.01, t = 0.3)",
-         lambda: refinement_study(
-             lambda d: fs.BCREModel(d, k=1.0, nu=0.2, lam=0.02,
-                                    source=fs.DiskSource((0, 0), 0.15, 0.5)),
-             fs.Domain.rectangle((0, 0), (1, 1), h=0.2, wall=["left", "bottom"]),
-             levels=L, t_end=0.3, dt=0.01)),
+        (
+            "open square table, uniform source, filling (t = 0.5): min(w t, k d)",
+            lambda: refinement_study(
+                vi(1.0),
+                fs.Domain.rectangle((-1, -1), (1, 1), h=0.125),
+                levels=L,
+                t_end=0.5,
+                dt=0.25,
+                exact=roof,
+            ),
+        ),
+        (
+            "open square table, steady roof (t = 2): k d",
+            lambda: refinement_study(
+                vi(1.0),
+                fs.Domain.rectangle((-1, -1), (1, 1), h=0.125),
+                levels=L,
+                t_end=2.0,
+                dt=1.0,
+                exact=roof,
+            ),
+        ),
+        (
+            "growing cone under a point source (t = 0.5)",
+            lambda: refinement_study(
+                vi(fs.PointSource((0, 0), 1.0)),
+                fs.Domain.disk(1.0, h=0.2),
+                levels=L,
+                t_end=0.5,
+                dt=0.25,
+                exact=lambda x, y, t: analytic.cone(x, y, t),
+            ),
+        ),
+        (
+            "BCRE nu = 0.2, lam = 0.02, self-convergence of h (fixed dt = 0.01, t = 0.3)",
+            lambda: refinement_study(
+                lambda d: fs.BCREModel(
+                    d, k=1.0, nu=0.2, lam=0.02, source=fs.DiskSource((0, 0), 0.15, 0.5)
+                ),
+                fs.Domain.rectangle((0, 0), (1, 1), h=0.2, wall=["left", "bottom"]),
+                levels=L,
+                t_end=0.3,
+                dt=0.01,
+            ),
+        ),
     ]
     for title, make in studies:
         print(title)
         tab = make()
         print(tab)
-        print("max mass-balance error over all levels: "
-              f"{max(r.balance_error.max() for r in tab.results):.1e}\n")
+        print(
+            "max mass-balance error over all levels: "
+            f"{max(r.balance_error.max() for r in tab.results):.1e}\n"
+        )
     ring_flux_error(L)
 
 

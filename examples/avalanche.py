@@ -18,16 +18,32 @@ def main(out="out", small=False):
     dom = fs.Domain.from_file(bundled_mesh("bin"))
     dt = 0.3 if small else 0.1
     model = fs.VariationalModel(dom, k=0.8, source=fs.UniformSource(1.0).between(0, 1.5))
-    res = model.run(t_end=2.0, dt=dt, output=f"{out}/avalanche", progress=not small,
-                    events=[fs.Event(1.6, open="all")])
+    res = model.run(
+        t_end=2.0,
+        dt=dt,
+        output=f"{out}/avalanche",
+        progress=not small,
+        events=[fs.Event(1.6, open="all")],
+    )
     i = int(np.searchsorted(res.times, 1.6 - 1e-9))
-    fs.plot_surface(res.output, f"{out}/avalanche_before.png", time_index=i, warp=1.0,
-                    title=f"before the walls are removed, t = {res.times[i]:.2f}")
-    fs.plot_surface(res.output, f"{out}/avalanche_after.png", time_index=-1, warp=1.0,
-                    title=f"after the slide, t = {res.times[-1]:.2f}")
+    fs.plot_surface(
+        res.output,
+        f"{out}/avalanche_before.png",
+        time_index=i,
+        warp=1.0,
+        title=f"before the walls are removed, t = {res.times[i]:.2f}",
+    )
+    fs.plot_surface(
+        res.output,
+        f"{out}/avalanche_after.png",
+        time_index=-1,
+        warp=1.0,
+        title=f"after the slide, t = {res.times[-1]:.2f}",
+    )
     fs.plot_history(res, f"{out}/avalanche_history.png")
-    print(f"volume before {res.volume[i]:.4f}, after {res.volume[-1]:.4f}; "
-          + res.mass_balance_line())
+    print(
+        f"volume before {res.volume[i]:.4f}, after {res.volume[-1]:.4f}; " + res.mass_balance_line()
+    )
     return res
 
 

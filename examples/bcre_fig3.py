@@ -32,7 +32,7 @@ from femsand.analysis.profiles import radial_profile  # noqa: E402
 from femsand.mesh.shapes import quarter_disk  # noqa: E402
 from femsand.models.bcre import BCREModel  # noqa: E402
 
-STAGES = (0.25, 0.5, 0.75, 1.0)          # heights of the exact cone at the stages
+STAGES = (0.25, 0.5, 0.75, 1.0)  # heights of the exact cone at the stages
 REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "bcre_radial_reference.npz"
 
 
@@ -40,13 +40,14 @@ def main(out: str = "out", small: bool = False) -> dict:
     """Run both cases, draw the figure; returns ``{nu: BCREResult}``."""
     h = 0.08 if small else 0.025
     dom = quarter_disk(1.5, h, h_center=h / 4, r_center=0.06, r_pile=1.35, h_outer=3 * h)
-    times = [math.pi * H ** 3 / 3.0 for H in STAGES]
+    times = [math.pi * H**3 / 3.0 for H in STAGES]
     Path(out).mkdir(parents=True, exist_ok=True)
     runs = {}
     for nu in (0.2, 0.01):
-        model = BCREModel(dom, k=1.0, nu=nu, lam=0.1 * nu,
-                          source=fs.DiskSource((0.0, 0.0), radius=0.05, rate=1.0))
-        prefix = f"{out}/bcre_nu{nu:g}".replace(".", "p")     # bcre_nu0p2, bcre_nu0p01
+        model = BCREModel(
+            dom, k=1.0, nu=nu, lam=0.1 * nu, source=fs.DiskSource((0.0, 0.0), radius=0.05, rate=1.0)
+        )
+        prefix = f"{out}/bcre_nu{nu:g}".replace(".", "p")  # bcre_nu0p2, bcre_nu0p01
         res = model.run(t_end=times[-1], output=prefix, save_at=times)
         print(f"nu = {nu}: {res.stats_line()}; {res.mass_balance_line()}")
         runs[nu] = res
@@ -56,14 +57,29 @@ def main(out: str = "out", small: bool = False) -> dict:
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.8), sharey=True)
     for ax, nu, label in zip(axes, (0.2, 0.01), ("(a) small piles", "(b) large piles")):
         for i, (t, hs, _) in enumerate(runs[nu].snapshots):
-            ax.plot(r, radial_profile(dom, hs, r), "C0-", lw=1.6,
-                    label=f"BCRE, nu = {nu}" if i == 0 else None)
+            ax.plot(
+                r,
+                radial_profile(dom, hs, r),
+                "C0-",
+                lw=1.6,
+                label=f"BCRE, nu = {nu}" if i == 0 else None,
+            )
             if nu == 0.01:
-                ax.plot(r, fs.analytic.cone(r, 0 * r, t), "k--", lw=1.0,
-                        label="variational model (cone)" if i == 0 else None)
+                ax.plot(
+                    r,
+                    fs.analytic.cone(r, 0 * r, t),
+                    "k--",
+                    lw=1.0,
+                    label="variational model (cone)" if i == 0 else None,
+                )
             elif ref is not None:
-                ax.plot(ref["r_nu0.2"], ref["h_stages_nu0.2"][i], "k:", lw=1.0,
-                        label="axisymmetric reference" if i == 0 else None)
+                ax.plot(
+                    ref["r_nu0.2"],
+                    ref["h_stages_nu0.2"][i],
+                    "k:",
+                    lw=1.0,
+                    label="axisymmetric reference" if i == 0 else None,
+                )
         ax.set_xlim(0, 1.4)
         ax.set_ylim(0, 1.05)
         ax.set_xlabel("r")

@@ -12,8 +12,12 @@ from femsand.cli import bundled_mesh
 def main(out="out", small=False):
     dom = fs.Domain.from_file(bundled_mesh("bin"))
     model = fs.VariationalModel(dom, k=0.8, source=fs.DiskSource((0.6, 0.4), 0.1, 1.0))
-    res = model.run(t_end=1.0 if small else 2.0, dt=0.25 if small else 0.05,
-                    output=f"{out}/bin", progress=not small)
+    res = model.run(
+        t_end=1.0 if small else 2.0,
+        dt=0.25 if small else 0.05,
+        output=f"{out}/bin",
+        progress=not small,
+    )
     fs.plot_surface(res, f"{out}/bin.png", color_by="flux")
     fs.plot_history(res, f"{out}/bin_history.png")
     print(res.mass_balance_line())

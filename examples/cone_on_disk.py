@@ -22,8 +22,9 @@ import femsand as fs  # noqa: E402
 from femsand.cli import bundled_mesh  # noqa: E402
 
 
-def main(out: str = "out", h: float | None = None, steps: int = 10,
-         small: bool = False) -> fs.VariationalResult:
+def main(
+    out: str = "out", h: float | None = None, steps: int = 10, small: bool = False
+) -> fs.VariationalResult:
     if small:
         h, steps = 0.15, 3
     dom = fs.Domain.from_file(bundled_mesh("disk")) if h is None else fs.Domain.disk(1.0, h=h)
@@ -46,8 +47,9 @@ def main(out: str = "out", h: float | None = None, steps: int = 10,
     r = np.hypot(x, y)
     order = np.argsort(r)
     ax2.plot(r[order], res.h[order], ".", ms=2, label="femsand (nodes)")
-    ax2.plot(r[order], fs.analytic.cone(x, y, t_end, rate=Q, k=k)[order], "k-", lw=1,
-             label="exact cone")
+    ax2.plot(
+        r[order], fs.analytic.cone(x, y, t_end, rate=Q, k=k)[order], "k-", lw=1, label="exact cone"
+    )
     ax2.set_xlabel("r")
     ax2.set_ylabel("h")
     ax2.legend()
@@ -62,8 +64,12 @@ def main(out: str = "out", h: float | None = None, steps: int = 10,
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out")
-    ap.add_argument("--h", type=float, default=None, help="mesh size of a generated disk "
-                    "(default: the bundled disk mesh)")
+    ap.add_argument(
+        "--h",
+        type=float,
+        default=None,
+        help="mesh size of a generated disk (default: the bundled disk mesh)",
+    )
     ap.add_argument("--steps", type=int, default=10)
     a = ap.parse_args()
     main(a.out, a.h, a.steps)

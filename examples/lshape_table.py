@@ -14,10 +14,16 @@ from femsand.cli import bundled_mesh
 def main(out="out", small=False):
     dom = fs.Domain.from_file(bundled_mesh("lshape"))
     res = fs.VariationalModel(dom, k=1.0, source=1.0).run(
-        t_end=1.5, dt=0.5 if small else 0.1, output=f"{out}/lshape", progress=not small)
+        t_end=1.5, dt=0.5 if small else 0.1, output=f"{out}/lshape", progress=not small
+    )
     fs.plot_surface(res, f"{out}/lshape.png", color_by="h")
-    fs.plot_profile(res, (0.0, 0.0), (1.0, 1.0), f"{out}/lshape_profile.png",
-                    exact=lambda x, y: fs.analytic.open_distance(dom, x, y))
+    fs.plot_profile(
+        res,
+        (0.0, 0.0),
+        (1.0, 1.0),
+        f"{out}/lshape_profile.png",
+        exact=lambda x, y: fs.analytic.open_distance(dom, x, y),
+    )
     print(res.mass_balance_line())
     return res
 

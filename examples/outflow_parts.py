@@ -19,7 +19,8 @@ def main(out="out", small=False):
     dom = fs.Domain.rectangle((0, 0), (2, 1), h=0.2 if small else 0.05, wall="top")
     src = fs.DiskSource((0.6, 0.4), 0.1, 1.0)
     res = fs.VariationalModel(dom, k=1.0, source=src).run(
-        t_end=2.0, dt=0.5 if small else 0.05, output=f"{out}/parts", progress=not small)
+        t_end=2.0, dt=0.5 if small else 0.05, output=f"{out}/parts", progress=not small
+    )
     fig, ax = plt.subplots(figsize=(6, 4))
     for name, q in res.outflow_by_part.items():
         ax.plot(res.times, q, label=f"through {name}")

@@ -18,25 +18,56 @@ Typical use::
     result = model.run(t_end=1.0, dt=0.05, output="out/cone")
 """
 
-from femsand.analysis import analytic
-
-from femsand.analysis import diagnostics
-from femsand.models.bcre import BCREModel, BCREResult
-from femsand.mesh.domain import Domain
+from femsand.analysis import analytic, diagnostics
+from femsand.analysis.refinement import RefinementTable, refinement_study
 from femsand.errors import BoundaryError, ConvergenceError, FemsandError, InputError, MeshError
-from femsand.inputs.sources import (DiskSource, FunctionSource, MovingSource, NoSource, PointSource, Source,
-                      SourceSum, TimeWindow, UniformSource)
+from femsand.inputs.sources import (
+    DiskSource,
+    FunctionSource,
+    MovingSource,
+    NoSource,
+    PointSource,
+    Source,
+    SourceSum,
+    TimeWindow,
+    UniformSource,
+)
+from femsand.mesh.domain import Domain
+from femsand.models.bcre import BCREModel, BCREResult
+from femsand.models.variational import VariationalModel, VariationalResult
 from femsand.run.events import Event
 from femsand.viz import animate, plot_history, plot_profile, plot_surface
-from femsand.analysis.refinement import RefinementTable, refinement_study
-from femsand.models.variational import VariationalModel, VariationalResult
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Domain", "VariationalModel", "VariationalResult", "BCREModel", "BCREResult",
-    "Source", "PointSource", "DiskSource", "UniformSource", "FunctionSource", "NoSource",
-    "SourceSum", "MovingSource", "TimeWindow", "Event", "FemsandError", "InputError", "MeshError", "BoundaryError",
-    "ConvergenceError", "plot_surface", "plot_profile", "plot_history", "animate",
-    "refinement_study", "RefinementTable", "analytic", "diagnostics", "__version__",
+    "Domain",
+    "VariationalModel",
+    "VariationalResult",
+    "BCREModel",
+    "BCREResult",
+    "Source",
+    "PointSource",
+    "DiskSource",
+    "UniformSource",
+    "FunctionSource",
+    "NoSource",
+    "SourceSum",
+    "MovingSource",
+    "TimeWindow",
+    "Event",
+    "FemsandError",
+    "InputError",
+    "MeshError",
+    "BoundaryError",
+    "ConvergenceError",
+    "plot_surface",
+    "plot_profile",
+    "plot_history",
+    "animate",
+    "refinement_study",
+    "RefinementTable",
+    "analytic",
+    "diagnostics",
+    "__version__",
 ]

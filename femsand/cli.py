@@ -1,4 +1,5 @@
-"""Command line: ``femsand demo | run CASE.toml | converge CASE.toml | render RUN.pvd | info MESH``."""
+"""Command line: ``femsand demo | run CASE.toml | converge CASE.toml | render RUN.pvd |
+info MESH``."""
 
 from __future__ import annotations
 
@@ -8,15 +9,14 @@ import time
 from pathlib import Path
 
 
-
 def bundled_mesh(name: str) -> Path:
     """Path of a mesh shipped with femsand (``disk``, ``table``, ``bin``, ``lshape``,
     ``plate_hole``)."""
     import importlib.util
 
-    folders = [Path(__file__).resolve().parents[1] / "meshes"]     # a source checkout
+    folders = [Path(__file__).resolve().parents[1] / "meshes"]  # a source checkout
     try:
-        spec = importlib.util.find_spec("femsand.meshes")          # an installed package
+        spec = importlib.util.find_spec("femsand.meshes")  # an installed package
     except ModuleNotFoundError:
         spec = None
     if spec is not None:
@@ -25,8 +25,9 @@ def bundled_mesh(name: str) -> Path:
         path = folder / f"{name}.msh"
         if path.is_file():
             return path
-    raise FileNotFoundError(f"no bundled mesh named {name!r} (looked in "
-                            f"{', '.join(map(str, folders))})")
+    raise FileNotFoundError(
+        f"no bundled mesh named {name!r} (looked in {', '.join(map(str, folders))})"
+    )
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -36,20 +37,27 @@ def _demo(args: argparse.Namespace) -> int:
     dom = fs.Domain.from_file(mesh)
     rate, k = 1.0, 1.0
     t_end = fs.analytic.cone_arrival_time(0.95, rate, k)  # foot stays inside the disk
-    print(f"femsand demo: cone under a point source on {mesh.name} "
-          f"({dom.nnodes} nodes, {dom.ntriangles} triangles), k = {k}, Q = {rate}")
-    model = fs.VariationalModel(dom, k=k, support=0.0, source=fs.PointSource((0.0, 0.0), rate),
-                                solver=args.solver)
+    print(
+        f"femsand demo: cone under a point source on {mesh.name} "
+        f"({dom.nnodes} nodes, {dom.ntriangles} triangles), k = {k}, Q = {rate}"
+    )
+    model = fs.VariationalModel(
+        dom, k=k, support=0.0, source=fs.PointSource((0.0, 0.0), rate), solver=args.solver
+    )
     out = Path(args.out) / "cone"
     t0 = time.perf_counter()
     res = model.run(t_end=t_end, dt=t_end / args.steps, output=str(out), progress=not args.quiet)
     wall = time.perf_counter() - t0
     H = fs.analytic.cone_height(t_end, rate, k)
-    print(f"solver {res.solver}: {len(res.times) - 1} steps in {wall:.2f} s, "
-          f"{res.iterations.mean():.1f} iterations per step")
-    print(f"apex height {res.h.max():.5f}, exact cone {H:.5f} "
-          f"(relative difference {res.h.max() / H - 1:+.2e}); max slope / k = "
-          f"{res.max_slope_ratio.max():.8f}")
+    print(
+        f"solver {res.solver}: {len(res.times) - 1} steps in {wall:.2f} s, "
+        f"{res.iterations.mean():.1f} iterations per step"
+    )
+    print(
+        f"apex height {res.h.max():.5f}, exact cone {H:.5f} "
+        f"(relative difference {res.h.max() / H - 1:+.2e}); max slope / k = "
+        f"{res.max_slope_ratio.max():.8f}"
+    )
     print("mass balance: " + res.mass_balance_line())
     print(f"wrote {res.output} (open it in ParaView)")
     return 0
@@ -60,7 +68,7 @@ def _run(args: argparse.Namespace) -> int:
 
     case = load_case(args.case)
     dom = case.domain()
-    model = case.make_model(dom)          # every input is checked before computing
+    model = case.make_model(dom)  # every input is checked before computing
     prefix = case.output_prefix(args.out)
     kw = case.run_kwargs(prefix)
     if prefix:
@@ -68,8 +76,10 @@ def _run(args: argparse.Namespace) -> int:
         kw.update(checkpoint=ck, checkpoint_every=args.checkpoint_every)
         if args.resume:
             kw["resume"] = ck
-    print(f"femsand run {args.case}: {dom.nnodes} nodes, {dom.ntriangles} triangles, "
-          f"model {case.model.get('type', 'variational')}")
+    print(
+        f"femsand run {args.case}: {dom.nnodes} nodes, {dom.ntriangles} triangles, "
+        f"model {case.model.get('type', 'variational')}"
+    )
     t0 = time.perf_counter()
     res = model.run(progress=not args.quiet, **kw)
     print(f"{len(res.times) - 1} steps in {time.perf_counter() - t0:.2f} s")
@@ -87,18 +97,24 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _converge(args: argparse.Namespace) -> int:
-    from femsand.io.case import load_case
     from femsand.analysis.refinement import refinement_study
+    from femsand.io.case import load_case
 
     case = load_case(args.case)
     dom = case.domain()
-    case.make_model(dom)                  # check the model before the study starts
+    case.make_model(dom)  # check the model before the study starts
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     dt = case.time.get("dt")
-    tab = refinement_study(case.make_model, dom, levels=args.levels, t_end=case.time["t_end"],
-                           dt=dt, dt_refine=args.dt_refine and dt is not None,
-                           progress=not args.quiet)
+    tab = refinement_study(
+        case.make_model,
+        dom,
+        levels=args.levels,
+        t_end=case.time["t_end"],
+        dt=dt,
+        dt_refine=args.dt_refine and dt is not None,
+        progress=not args.quiet,
+    )
     print(tab)
     stem = out / f"{Path(args.case).stem}_convergence"
     print(f"wrote {tab.to_csv(stem.with_suffix('.csv'))} and {tab.plot(stem.with_suffix('.png'))}")
@@ -108,8 +124,14 @@ def _converge(args: argparse.Namespace) -> int:
 def _render(args: argparse.Namespace) -> int:
     from femsand.viz import render
 
-    for path in render(args.run, args.png, gif=args.gif, color_by=args.color_by,
-                       time_index=args.time_index, warp=args.warp):
+    for path in render(
+        args.run,
+        args.png,
+        gif=args.gif,
+        color_by=args.color_by,
+        time_index=args.time_index,
+        warp=args.warp,
+    ):
         print(f"wrote {path}")
     return 0
 
@@ -125,8 +147,10 @@ def _info(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``femsand`` console script."""
-    parser = argparse.ArgumentParser(prog="femsand", description=(
-        "Finite-element simulation of sand-pile surfaces (variational model)."))
+    parser = argparse.ArgumentParser(
+        prog="femsand",
+        description=("Finite-element simulation of sand-pile surfaces (variational model)."),
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="grow a cone on the bundled open disk and write VTK")
     p.add_argument("--out", default="femsand-demo", help="output folder (default femsand-demo)")
@@ -138,10 +162,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("case", help="case file, see examples/cases/")
     p.add_argument("--out", default=None, help="output folder (default: [output].folder)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--checkpoint-every", type=int, default=10,
-                   help="steps between checkpoints (default 10)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue an interrupted run from its checkpoint")
+    p.add_argument(
+        "--checkpoint-every", type=int, default=10, help="steps between checkpoints (default 10)"
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="continue an interrupted run from its checkpoint"
+    )
     p.set_defaults(func=_run)
     p = sub.add_parser("converge", help="mesh-refinement study of a case file")
     p.add_argument("case", help="case file")

@@ -18,4 +18,5 @@ def meshes() -> Path:
 @pytest.fixture(scope="session")
 def coarse_disk():
     import femsand as fs
+
     return fs.Domain.disk(1.0, h=0.1)

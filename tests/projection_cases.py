@@ -15,10 +15,10 @@ import skfem
 from femsand.solvers.clarabel import solve_clarabel
 from femsand.solvers.projection import ProjectionProblem
 
-
 # ---------------------------------------------------------------------------------------
 # problem construction (independent of femsand.mesh.p1 on purpose)
 # ---------------------------------------------------------------------------------------
+
 
 def p1_gradients(mesh):
     """Per-triangle gradients of the P1 hat functions, as (T, N) matrices, and areas."""
@@ -54,9 +54,15 @@ def make_problem(mesh, h_prev, F, h0, k, dirichlet):
     hD[dirichlet] = h0[dirichlet]
     b = (M @ h_prev + F - M @ hD)[free]
     c = np.column_stack((Gx @ hD, Gy @ hD))
-    prob = ProjectionProblem(M=M[free][:, free].tocsr(), b=b, Gx=Gx[:, free].tocsr(),
-                             Gy=Gy[:, free].tocsr(), c=c, area=area,
-                             k=np.full(mesh.nelements, float(k)))
+    prob = ProjectionProblem(
+        M=M[free][:, free].tocsr(),
+        b=b,
+        Gx=Gx[:, free].tocsr(),
+        Gy=Gy[:, free].tocsr(),
+        c=c,
+        area=area,
+        k=np.full(mesh.nelements, float(k)),
+    )
     return prob, free
 
 
@@ -71,8 +77,14 @@ def disk_open():
     """Unit-disk-like mesh scaled by 2, all boundary open (h0 = 0), point source."""
     mesh = skfem.MeshTri.init_circle(4).scaled(2.0)
     N = mesh.nvertices
-    prob, _ = make_problem(mesh, np.zeros(N), point_load(mesh, (0.0, 0.0), 1.0),
-                           np.zeros(N), 1.0, mesh.boundary_nodes())
+    prob, _ = make_problem(
+        mesh,
+        np.zeros(N),
+        point_load(mesh, (0.0, 0.0), 1.0),
+        np.zeros(N),
+        1.0,
+        mesh.boundary_nodes(),
+    )
     return prob
 
 
@@ -83,8 +95,14 @@ def square_walls():
     N = mesh.nvertices
     x, y = mesh.p
     h_prev = 0.05 + 0.5 * np.maximum(0.0, 0.3 - np.hypot(x - 0.3, y - 0.3))  # slope 0.5 < k
-    prob, _ = make_problem(mesh, h_prev, point_load(mesh, (0.25, 0.25), 0.03),
-                           np.zeros(N), 1.0, np.array([], dtype=int))
+    prob, _ = make_problem(
+        mesh,
+        h_prev,
+        point_load(mesh, (0.25, 0.25), 0.03),
+        np.zeros(N),
+        1.0,
+        np.array([], dtype=int),
+    )
     return prob
 
 
@@ -124,8 +142,11 @@ def clarabel_refs(disk_open, square_walls, square_sloped):
     """Tight Clarabel references (at tol 1e-10 its x is only good to a few 1e-6)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # AlmostSolved at 1e-12 is fine here
-        return {name: solve_clarabel(prob, tol=1e-12) for name, prob in
-                [("disk_open", disk_open), ("square_walls", square_walls),
-                 ("square_sloped", square_sloped)]}
-
-
+        return {
+            name: solve_clarabel(prob, tol=1e-12)
+            for name, prob in [
+                ("disk_open", disk_open),
+                ("square_walls", square_walls),
+                ("square_sloped", square_sloped),
+            ]
+        }

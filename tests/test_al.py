@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from projection_cases import CASES, check_kkt
 
-from femsand.solvers.al import default_al_penalty, solve_al
 from femsand.errors import ConvergenceError
+from femsand.solvers.al import default_al_penalty, solve_al
 
 
 # cold starts; the sloped support is covered warm-started (from the previous surface, as
@@ -51,5 +51,5 @@ def test_al_rejects_a_bad_penalty(disk_open):
 def test_default_penalty_balances_mass_and_penalty_terms(disk_open):
     r = default_al_penalty(disk_open)
     A = disk_open.area
-    dK = (disk_open.Gx.multiply(disk_open.Gx).T @ A + disk_open.Gy.multiply(disk_open.Gy).T @ A)
+    dK = disk_open.Gx.multiply(disk_open.Gx).T @ A + disk_open.Gy.multiply(disk_open.Gy).T @ A
     assert np.isclose(r * dK.mean(), disk_open.M.diagonal().mean(), rtol=1e-12)

@@ -18,8 +18,9 @@ def test_alg2_with_amg_matches_interior_point_and_kkt():
     dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.15, open="bottom")
     kw = dict(k=1.0, source=fs.DiskSource((0.5, 0.3), 0.15, 1.0))
     ref = fs.VariationalModel(dom, solver="ipm", **kw)
-    model = fs.VariationalModel(dom, solver="alg2", tol=1e-9,
-                                solver_options=dict(linear="amg"), **kw)
+    model = fs.VariationalModel(
+        dom, solver="alg2", tol=1e-9, solver_options=dict(linear="amg"), **kw
+    )
     h_ref, lam_ref, out_ref, _ = ref.step(ref.h0, 0.0, 0.5)
     h, lam, out, sol = model.step(model.h0, 0.0, 0.5)
     assert np.abs(h - h_ref).max() <= 1e-6 * h_ref.max()

@@ -14,14 +14,14 @@ import pytest
 
 import femsand as fs
 from femsand.analysis.profiles import radial_l2_error, radial_profile, tail_length
+from femsand.errors import ConvergenceError, InputError
 from femsand.mesh.shapes import quarter_disk
 from femsand.models.bcre import BCREModel
-from femsand.errors import ConvergenceError, InputError
 
 DATA = Path(__file__).resolve().parent / "data" / "bcre_radial_reference.npz"
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-T_END = math.pi / 3                 # the exact cone then has height H = 1 (Q = k = 1)
-MESH_H = 0.045                      # pile-region mesh size of the growth runs
+T_END = math.pi / 3  # the exact cone then has height H = 1 (Q = k = 1)
+MESH_H = 0.045  # pile-region mesh size of the growth runs
 _RUNS: dict = {}
 
 
@@ -32,15 +32,21 @@ def reference():
 
 @pytest.fixture(scope="module")
 def growth_domain():
-    return quarter_disk(1.5, MESH_H, h_center=MESH_H / 4, r_center=0.06, r_pile=1.35,
-                        h_outer=3 * MESH_H)
+    return quarter_disk(
+        1.5, MESH_H, h_center=MESH_H / 4, r_center=0.06, r_pile=1.35, h_outer=3 * MESH_H
+    )
 
 
 def growth(domain, nu):
     """Pile under a disc source (Q = 1, a = 0.05), lam = 0.1 nu, up to t = pi/3 (cached)."""
     if nu not in _RUNS:
-        model = BCREModel(domain, k=1.0, nu=nu, lam=0.1 * nu,
-                          source=fs.DiskSource((0.0, 0.0), radius=0.05, rate=1.0))
+        model = BCREModel(
+            domain,
+            k=1.0,
+            nu=nu,
+            lam=0.1 * nu,
+            source=fs.DiskSource((0.0, 0.0), radius=0.05, rate=1.0),
+        )
         _RUNS[nu] = model.run(t_end=T_END)
     return _RUNS[nu]
 
@@ -78,7 +84,7 @@ def test_small_nu_tends_to_the_variational_cone(growth_domain):
     tails = [profile_tail(growth_domain, growth(growth_domain, nu).h) for nu in nus]
     assert dist[0] > dist[1] > dist[2], dist
     assert dist[2] < 0.02, dist
-    assert dist[0] > 0.1            # nu = 0.2 is visibly not a cone (reference: 0.126)
+    assert dist[0] > 0.1  # nu = 0.2 is visibly not a cone (reference: 0.126)
     assert tails[0] > tails[1] > tails[2], tails
     assert tails[0] > 0.15 and tails[2] < 0.08, tails
 
@@ -88,11 +94,11 @@ def test_small_nu_tends_to_the_variational_cone(growth_domain):
 def test_balance_positivity_and_slope_bound_every_step(growth_domain, nu):
     res = growth(growth_domain, nu)
     assert res.balance_error.max() < 1e-8
-    np.testing.assert_allclose(res.inflow, res.times / 4, rtol=1e-12)   # a quarter of Q = 1
+    np.testing.assert_allclose(res.inflow, res.times / 4, rtol=1e-12)  # a quarter of Q = 1
     assert res.min_m.min() >= -1e-12
     assert np.isfinite(res.h).all() and np.isfinite(res.m).all()
     assert res.max_slope_ratio.max() <= 1.0 + 1e-3
-    assert np.all(np.abs(res.outflow) < 1e-12)      # the pile never reaches the open arc
+    assert np.all(np.abs(res.outflow) < 1e-12)  # the pile never reaches the open arc
     assert res.iterations.shape == res.step_sizes.shape == (res.accepted,)
     assert np.all(res.linear_solves >= res.iterations)
 
@@ -100,9 +106,16 @@ def test_balance_positivity_and_slope_bound_every_step(growth_domain, nu):
 def test_outflow_walls_support_and_diffusion_balance():
     # a bin open on the right only, sloped support, both diffusions: material leaves
     dom = fs.Domain.rectangle((0.0, 0.0), (1.0, 0.5), h=0.07, open="right")
-    model = BCREModel(dom, k=1.0, nu=0.1, lam=0.01, eps_h=1e-3, eps_m=2e-3,
-                      support=lambda x, y: 0.3 * (1.0 - x),
-                      source=fs.DiskSource((0.6, 0.25), 0.1, 1.0))
+    model = BCREModel(
+        dom,
+        k=1.0,
+        nu=0.1,
+        lam=0.01,
+        eps_h=1e-3,
+        eps_m=2e-3,
+        support=lambda x, y: 0.3 * (1.0 - x),
+        source=fs.DiskSource((0.6, 0.25), 0.1, 1.0),
+    )
     res = model.run(t_end=0.6)
     assert res.outflow[-1] > 0.05 * res.inflow[-1]
     assert res.balance_error.max() < 1e-8
@@ -129,34 +142,38 @@ def test_fixed_steps_land_on_the_grid_and_conserve():
 def test_quasistationary_model_is_the_small_lambda_limit():
     dom = quarter_disk(1.0, 0.07, h_center=0.02, r_center=0.06)
     src = fs.DiskSource((0.0, 0.0), 0.05, 1.0)
-    runs = {lam: BCREModel(dom, nu=0.05, lam=lam, source=src).run(t_end=0.2)
-            for lam in (0.0, 1e-4, 1e-2)}
+    runs = {
+        lam: BCREModel(dom, nu=0.05, lam=lam, source=src).run(t_end=0.2)
+        for lam in (0.0, 1e-4, 1e-2)
+    }
     q, small, large = runs[0.0], runs[1e-4], runs[1e-2]
     assert q.rolling_volume[-1] > 0 and q.min_m.min() >= -1e-12
     assert q.balance_error.max() < 1e-8 and small.balance_error.max() < 1e-8
     from femsand.mesh.p1 import p1_space
+
     M = p1_space(dom.mesh).M
 
     def dist(a, b):
         e = a - b
         return math.sqrt(e @ M @ e / (b @ M @ b))
 
-    assert dist(small.h, q.h) < 1e-3            # measured 1.3e-4
-    assert dist(small.m, q.m) < 1e-3            # measured 1.3e-5
-    assert dist(large.h, q.h) > dist(small.h, q.h)      # and lam = 1e-2 is farther away
+    assert dist(small.h, q.h) < 1e-3  # measured 1.3e-4
+    assert dist(small.m, q.m) < 1e-3  # measured 1.3e-5
+    assert dist(large.h, q.h) > dist(small.h, q.h)  # and lam = 1e-2 is farther away
 
 
 # ---------------------------------------------------------------------------- numerics
 def test_jacobian_matches_finite_differences():
     dom = quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)
-    model = BCREModel(dom, nu=0.1, lam=0.01, eps_h=0.01, eps_m=0.02,
-                      source=fs.DiskSource((0, 0), 0.2, 1.0))
+    model = BCREModel(
+        dom, nu=0.1, lam=0.01, eps_h=0.01, eps_m=0.02, source=fs.DiskSource((0, 0), 0.2, 1.0)
+    )
     D = model.disc
     rng = np.random.default_rng(1)
     x, y = dom.mesh.p
     r = np.hypot(x, y)
     h = np.maximum(0.0, 0.8 - 0.9 * r) + 0.02 * rng.standard_normal(D.N)
-    h[D.fixed] = 0.3 * rng.random(D.fixed.size)          # steep near the arc: outflow
+    h[D.fixed] = 0.3 * rng.random(D.fixed.size)  # steep near the arc: outflow
     m = np.abs(rng.standard_normal(D.N))
     F, dt = model.load(0.1), 0.01
     hn, mn = 0.9 * h, 0.5 * m
@@ -168,16 +185,22 @@ def test_jacobian_matches_finite_differences():
         for sgn in (1, -1):
             xs = x0.copy()
             xs[j] += sgn * e
-            ev = D.evaluate(xs[:D.N], xs[D.N:], jacobian=False)
-            cols.append(D.residual(xs[:D.N], xs[D.N:], hn, mn, dt, F, ev)[0])
+            ev = D.evaluate(xs[: D.N], xs[D.N :], jacobian=False)
+            cols.append(D.residual(xs[: D.N], xs[D.N :], hn, mn, dt, F, ev)[0])
         Jfd[:, j] = (cols[0] - cols[1]) / (2 * e)
     assert np.abs(J - Jfd).max() < 1e-7 * np.abs(J).max()
 
 
 def test_newton_failure_raises_convergence_error():
     dom = quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)
-    model = BCREModel(dom, nu=0.01, lam=0.001, source=fs.DiskSource((0, 0), 0.05, 1.0),
-                      max_newton=1, newton_tol=1e-300)
+    model = BCREModel(
+        dom,
+        nu=0.01,
+        lam=0.001,
+        source=fs.DiskSource((0, 0), 0.05, 1.0),
+        max_newton=1,
+        newton_tol=1e-300,
+    )
     with pytest.raises(ConvergenceError, match=r"from t = 0 .*dt = .*residual") as err:
         model.run(t_end=1.0)
     assert err.value.iterations == 1
@@ -187,9 +210,11 @@ def test_vtk_series_has_the_fields(tmp_path):
     import meshio
 
     from femsand.io.vtk import read_pvd
+
     dom = quarter_disk(1.0, 0.15, h_center=0.05, r_center=0.06)
     res = BCREModel(dom, nu=0.1, lam=0.01, source=fs.DiskSource((0, 0), 0.05, 1.0)).run(
-        t_end=0.05, dt=0.025, output=str(tmp_path / "bcre"))
+        t_end=0.05, dt=0.025, output=str(tmp_path / "bcre")
+    )
     steps = read_pvd(res.output)
     assert [t for t, _ in steps] == pytest.approx(list(res.times))
     assert {0.0, 0.025, 0.05} <= set(np.round(res.times, 12))
@@ -201,27 +226,29 @@ def test_vtk_series_has_the_fields(tmp_path):
 
 
 # ---------------------------------------------------------------------------- inputs
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(nu=0.0), "nu must be > 0"),
-    (dict(nu=-0.1), "nu must be > 0"),
-    (dict(nu=np.nan), "nu must be finite"),
-    (dict(lam=-1e-3), "lam must be >= 0"),
-    (dict(lam=np.inf), "lam must be finite"),
-    (dict(eps_h=-1.0), "eps_h must be >= 0"),
-    (dict(eps_m=-1.0), "eps_m must be >= 0"),
-    (dict(eps_m=np.nan), "eps_m must be finite"),
-    (dict(k=0.0), "k .* must be > 0"),
-    (dict(k=-1.0), "k .* must be > 0"),
-    (dict(k=np.nan), "k .* must be finite"),
-    (dict(nu="0.1"), "nu must be a real number"),
-    (dict(support=np.nan), "support has .* NaN"),
-    (dict(support=lambda x, y: 2.0 * x), "steeper than k"),
-    (dict(source=fs.PointSource((5.0, 0.0), 1.0)), "outside the domain"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(nu=0.0), "nu must be > 0"),
+        (dict(nu=-0.1), "nu must be > 0"),
+        (dict(nu=np.nan), "nu must be finite"),
+        (dict(lam=-1e-3), "lam must be >= 0"),
+        (dict(lam=np.inf), "lam must be finite"),
+        (dict(eps_h=-1.0), "eps_h must be >= 0"),
+        (dict(eps_m=-1.0), "eps_m must be >= 0"),
+        (dict(eps_m=np.nan), "eps_m must be finite"),
+        (dict(k=0.0), "k .* must be > 0"),
+        (dict(k=-1.0), "k .* must be > 0"),
+        (dict(k=np.nan), "k .* must be finite"),
+        (dict(nu="0.1"), "nu must be a real number"),
+        (dict(support=np.nan), "support has .* NaN"),
+        (dict(support=lambda x, y: 2.0 * x), "steeper than k"),
+        (dict(source=fs.PointSource((5.0, 0.0), 1.0)), "outside the domain"),
+    ],
+)
 def test_bad_parameters_raise_clear_errors(coarse_disk, kwargs, match):
     with pytest.raises(InputError, match=match):
-        BCREModel(coarse_disk, **{"source": fs.PointSource((0, 0), 1.0), **kwargs}).run(
-            t_end=0.01)
+        BCREModel(coarse_disk, **{"source": fs.PointSource((0, 0), 1.0), **kwargs}).run(t_end=0.01)
 
 
 @pytest.mark.parametrize("t_end, dt", [(0.0, None), (np.nan, None), (1.0, -0.1), (1.0, 0.0)])
@@ -240,6 +267,6 @@ def test_fig3_example_writes_a_picture_and_vtk(tmp_path):
     spec.loader.exec_module(mod)
     runs = mod.main(out=str(tmp_path), small=True)
     png = np.asarray(Image.open(tmp_path / "bcre_fig3.png").convert("L"), dtype=float)
-    assert png.shape[0] > 300 and png.std() > 10                  # not blank
+    assert png.shape[0] > 300 and png.std() > 10  # not blank
     assert (tmp_path / "bcre_nu0p2.pvd").is_file() and (tmp_path / "bcre_nu0p01.pvd").is_file()
     assert all(len(r.snapshots) == 4 for r in runs.values())

@@ -6,8 +6,8 @@ import meshio
 import numpy as np
 import pytest
 
-from femsand.io.case import CaseError, load_case
 from femsand.cli import main
+from femsand.io.case import CaseError, load_case
 from femsand.io.vtk import read_pvd
 
 CASES = sorted((Path(__file__).resolve().parents[1] / "examples" / "cases").glob("*.toml"))
@@ -39,7 +39,9 @@ def test_shipped_case_runs_from_the_cli(case, tmp_path, capsys):
 
 def test_resume_from_cli_continues_the_series(tmp_path, capsys):
     case = [c for c in CASES if c.stem == "roof"][0]
-    assert main(["run", str(case), "--out", str(tmp_path), "--quiet", "--checkpoint-every", "3"]) == 0
+    assert (
+        main(["run", str(case), "--out", str(tmp_path), "--quiet", "--checkpoint-every", "3"]) == 0
+    )
     first = read_pvd(tmp_path / "roof.pvd")
     assert main(["run", str(case), "--out", str(tmp_path), "--quiet", "--resume"]) == 0
     assert [t for t, _ in read_pvd(tmp_path / "roof.pvd")] == [t for t, _ in first]
@@ -67,24 +69,34 @@ dt = 0.1
 """
 
 
-@pytest.mark.parametrize("edit, message", [
-    (("h = 0.2", "h = 0.2\nradus = 1.0"),
-     "[mesh].radus: unknown key (expected one of: file, shape, radius, center, lower, upper, "
-     "h, open, wall, refine)"),
-    (("k = 1.0", "k = -1.0"), "[model].k: expected a number > 0, got -1.0"),
-    (("k = 1.0", 'k = "steep"'), "[model].k: expected a finite number, got 'steep'"),
-    (("rate = 1.0", "rate = -2.0"), "[[sources]][0].rate: expected a number >= 0, got -2.0"),
-    (('type = "point"', 'type = "hose"'),
-     "[[sources]][0].type: expected one of point, disk, uniform, moving, got 'hose'"),
-    (("center = [0.0, 0.0]\n", ""), "[[sources]][0].center: missing (required)"),
-    (("dt = 0.1", "dt = 0"), "[time].dt: expected a number > 0, got 0"),
-    (("dt = 0.1", ""), "[time].dt: missing (required for the variational model)"),
-    (('shape = "disk"', 'shape = "hexagon"'),
-     "[mesh].shape: expected 'disk' or 'rectangle', got 'hexagon'"),
-    (('shape = "disk"\n', 'file = "nowhere.msh"\n'), "[mesh].file: mesh file not found"),
-    (("k = 1.0", "k = 1.0\nnu = 0.1"), "[model].nu: only for type = 'bcre'"),
-    (("[time]", "[tiem]"), "case.tiem: unknown key"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (
+            ("h = 0.2", "h = 0.2\nradus = 1.0"),
+            "[mesh].radus: unknown key (expected one of: file, shape, radius, center, lower, "
+            "upper, "
+            "h, open, wall, refine)",
+        ),
+        (("k = 1.0", "k = -1.0"), "[model].k: expected a number > 0, got -1.0"),
+        (("k = 1.0", 'k = "steep"'), "[model].k: expected a finite number, got 'steep'"),
+        (("rate = 1.0", "rate = -2.0"), "[[sources]][0].rate: expected a number >= 0, got -2.0"),
+        (
+            ('type = "point"', 'type = "hose"'),
+            "[[sources]][0].type: expected one of point, disk, uniform, moving, got 'hose'",
+        ),
+        (("center = [0.0, 0.0]\n", ""), "[[sources]][0].center: missing (required)"),
+        (("dt = 0.1", "dt = 0"), "[time].dt: expected a number > 0, got 0"),
+        (("dt = 0.1", ""), "[time].dt: missing (required for the variational model)"),
+        (
+            ('shape = "disk"', 'shape = "hexagon"'),
+            "[mesh].shape: expected 'disk' or 'rectangle', got 'hexagon'",
+        ),
+        (('shape = "disk"\n', 'file = "nowhere.msh"\n'), "[mesh].file: mesh file not found"),
+        (("k = 1.0", "k = 1.0\nnu = 0.1"), "[model].nu: only for type = 'bcre'"),
+        (("[time]", "[tiem]"), "case.tiem: unknown key"),
+    ],
+)
 def test_case_errors_name_the_key(tmp_path, edit, message):
     text = BASE.replace(*edit, 1)
     with pytest.raises(CaseError) as err:
@@ -94,7 +106,7 @@ def test_case_errors_name_the_key(tmp_path, edit, message):
 
 
 def test_unknown_boundary_group_fails_before_output(tmp_path, capsys):
-    p = _write(tmp_path, BASE.replace('h = 0.2', 'h = 0.2\nopen = "spout"'))
+    p = _write(tmp_path, BASE.replace("h = 0.2", 'h = 0.2\nopen = "spout"'))
     assert main(["run", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     assert "unknown boundary group(s) ['spout']" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
@@ -106,9 +118,11 @@ def test_invalid_toml_is_reported(tmp_path):
 
 
 def test_source_windows_in_case_files(tmp_path):
-    text = BASE.replace('type = "point"\ncenter = [0.0, 0.0]\nrate = 1.0',
-                        'type = "moving"\npath = [[-0.3, 0.0], [0.3, 0.0]]\nspeed = 1.0\n'
-                        'rate = 2.0\nstart = 0.1\nstop = 0.15').replace("t_end = 0.2", "t_end = 0.3")
+    text = BASE.replace(
+        'type = "point"\ncenter = [0.0, 0.0]\nrate = 1.0',
+        'type = "moving"\npath = [[-0.3, 0.0], [0.3, 0.0]]\nspeed = 1.0\n'
+        "rate = 2.0\nstart = 0.1\nstop = 0.15",
+    ).replace("t_end = 0.2", "t_end = 0.3")
     case = load_case(_write(tmp_path, text))
     res = case.make_model(case.domain()).run(**case.run_kwargs(None))
     assert res.inflow[-1] == pytest.approx(2.0 * 0.05, rel=1e-12)

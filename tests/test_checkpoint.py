@@ -58,15 +58,16 @@ def test_killed_process_resumes(tmp_path):
         def die(t, *a):
             if t > 0.65:
                 os.kill(os.getpid(), signal.SIGKILL)
-        model.run(**kw, checkpoint={str(tmp_path / 'ck.npz')!r}, checkpoint_every=1,
-                  output={str(tmp_path / 'run')!r}, callback=die)
+        model.run(**kw, checkpoint={str(tmp_path / "ck.npz")!r}, checkpoint_every=1,
+                  output={str(tmp_path / "run")!r}, callback=die)
     """)
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=300
+    )
     assert proc.returncode == -9, proc.stderr
     model, kw = _model("ipm")
     part = read_pvd(tmp_path / "run.pvd")
-    assert 0.65 < part[-1][0] < 1.0            # killed mid-run, the series is readable
+    assert 0.65 < part[-1][0] < 1.0  # killed mid-run, the series is readable
     res = model.run(**kw, resume=str(tmp_path / "ck.npz"), output=str(tmp_path / "run"))
     ref = model.run(**kw)
     np.testing.assert_allclose(res.h, ref.h, rtol=0, atol=1e-12)
@@ -80,8 +81,9 @@ def test_resume_with_other_parameters_is_refused(tmp_path):
     model, kw = _model()
     ck = tmp_path / "c.npz"
     model.run(**kw, checkpoint=str(ck))
-    with pytest.raises(fs.InputError, match="other times: it was run with dt = 0.1 steps, "
-                                            "not dt = 0.05"):
+    with pytest.raises(
+        fs.InputError, match="other times: it was run with dt = 0.1 steps, not dt = 0.05"
+    ):
         model.run(t_end=1.0, dt=0.05, events=kw["events"], resume=str(ck))
     with pytest.raises(fs.InputError, match="no step of it ended at t = 0.35"):
         model.run(**kw, save_at=[0.35], resume=str(ck))
@@ -138,8 +140,13 @@ def test_finished_run_extends_to_a_later_t_end(tmp_path, kind):
 
 def test_solver_failure_names_step_and_time_and_keeps_last_state(tmp_path):
     dom = fs.Domain.disk(1.0, h=0.15)
-    model = fs.VariationalModel(dom, k=1.0, source=fs.PointSource((0, 0), 1.0), solver="alg2",
-                                solver_options=dict(max_iter=30))
+    model = fs.VariationalModel(
+        dom,
+        k=1.0,
+        source=fs.PointSource((0, 0), 1.0),
+        solver="alg2",
+        solver_options=dict(max_iter=30),
+    )
     ck = tmp_path / "c.npz"
     with pytest.raises(fs.ConvergenceError, match=r"step 1 \(t = 0 -> 0.1.*residual") as e:
         model.run(t_end=0.3, dt=0.1, checkpoint=str(ck))
@@ -150,8 +157,7 @@ def test_solver_failure_names_step_and_time_and_keeps_last_state(tmp_path):
 @pytest.mark.parametrize("dt", [None, 0.02], ids=["adaptive", "fixed"])
 def test_bcre_interrupt_and_resume_matches_uninterrupted_run(tmp_path, dt):
     dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.1, wall=["left", "bottom"])
-    model = fs.BCREModel(dom, k=1.0, nu=0.2, lam=0.02,
-                         source=fs.DiskSource((0.0, 0.0), 0.15, 0.5))
+    model = fs.BCREModel(dom, k=1.0, nu=0.2, lam=0.02, source=fs.DiskSource((0.0, 0.0), 0.15, 0.5))
     kw = dict(t_end=0.3, dt=dt, save_at=[0.15])
     ref, res, entries = _interrupted_and_resumed(model, kw, 0.17, 4, tmp_path, "b")
     np.testing.assert_allclose(res.times, ref.times, rtol=0, atol=1e-14)

@@ -30,8 +30,21 @@ def test_render_writes_png_and_gif(tmp_path, capsys):
 
     assert main(["demo", "--out", str(tmp_path), "--steps", "2", "--quiet"]) == 0
     pvd = tmp_path / "cone.pvd"
-    assert main(["render", str(pvd), "--png", str(tmp_path / "c.png"), "--gif",
-                 str(tmp_path / "c.gif"), "--color-by", "flux"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                str(pvd),
+                "--png",
+                str(tmp_path / "c.png"),
+                "--gif",
+                str(tmp_path / "c.gif"),
+                "--color-by",
+                "flux",
+            ]
+        )
+        == 0
+    )
     img = np.asarray(Image.open(tmp_path / "c.png").convert("L"), dtype=float)
     assert img.std() > 5
     assert Image.open(tmp_path / "c.gif").n_frames == 3

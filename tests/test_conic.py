@@ -5,13 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import skfem
-
 from projection_cases import CASES, check_kkt, make_problem, point_load
 
+from femsand.errors import ConvergenceError
 from femsand.solvers.clarabel import solve_clarabel
 from femsand.solvers.ipm import solve_ipm
 from femsand.solvers.newton import CHOLMOD_BINDINGS, _binding_available
-from femsand.errors import ConvergenceError
 from femsand.solvers.projection import ProjectionProblem
 
 
@@ -65,14 +64,21 @@ def test_walls_conserve_volume(square_walls):
         sol = solver(square_walls)
         ones = np.ones(square_walls.n)
         assert abs(ones @ (square_walls.M @ sol.x) - ones @ square_walls.b) <= 1e-8 * abs(
-            ones @ square_walls.b)
+            ones @ square_walls.b
+        )
 
 
 def test_inactive_constraint_gives_plain_projection(square_walls):
     """A load too small to steepen anything: x = M^-1 b and lam = 0."""
-    prob = ProjectionProblem(M=square_walls.M, b=square_walls.M @ np.full(square_walls.n, 0.2),
-                             Gx=square_walls.Gx, Gy=square_walls.Gy, c=square_walls.c,
-                             area=square_walls.area, k=square_walls.k)
+    prob = ProjectionProblem(
+        M=square_walls.M,
+        b=square_walls.M @ np.full(square_walls.n, 0.2),
+        Gx=square_walls.Gx,
+        Gy=square_walls.Gy,
+        c=square_walls.c,
+        area=square_walls.area,
+        k=square_walls.k,
+    )
     for solver in (solve_clarabel, solve_ipm):
         sol = solver(prob)
         assert np.max(np.abs(sol.x - 0.2)) <= 1e-6 * 0.2
@@ -127,16 +133,28 @@ def test_ipm_reuses_pattern_on_same_mesh(disk_open):
     # a different problem on another mesh does not take the cache
     other = skfem.MeshTri.init_circle(3)
     N = other.nvertices
-    prob, _ = make_problem(other, np.zeros(N), point_load(other, (0.0, 0.0), 0.1),
-                           np.zeros(N), 1.0, other.boundary_nodes())
+    prob, _ = make_problem(
+        other,
+        np.zeros(N),
+        point_load(other, (0.0, 0.0), 0.1),
+        np.zeros(N),
+        1.0,
+        other.boundary_nodes(),
+    )
     sol = solve_ipm(prob, warm=first)
     assert sol.state["cache"] is not first.state["cache"]
 
 
 def test_zero_load_gives_zero(disk_open):
-    prob = ProjectionProblem(M=disk_open.M, b=np.zeros(disk_open.n), Gx=disk_open.Gx,
-                             Gy=disk_open.Gy, c=disk_open.c, area=disk_open.area,
-                             k=disk_open.k)
+    prob = ProjectionProblem(
+        M=disk_open.M,
+        b=np.zeros(disk_open.n),
+        Gx=disk_open.Gx,
+        Gy=disk_open.Gy,
+        c=disk_open.c,
+        area=disk_open.area,
+        k=disk_open.k,
+    )
     for solver in (solve_clarabel, solve_ipm):
         sol = solver(prob)
         assert np.max(np.abs(sol.x)) <= 1e-8

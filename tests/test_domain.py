@@ -8,9 +8,16 @@ from femsand.cli import bundled_mesh
 from femsand.errors import BoundaryError, MeshError
 
 
-@pytest.mark.parametrize("name, open_len, wall_len", [
-    ("disk", 2 * np.pi, 0.0), ("table", 8.0, 0.0), ("bin", 2.0, 4.0),
-    ("lshape", 6.0, 2.0), ("plate_hole", 2 * np.pi * 0.25, 8.0)])
+@pytest.mark.parametrize(
+    "name, open_len, wall_len",
+    [
+        ("disk", 2 * np.pi, 0.0),
+        ("table", 8.0, 0.0),
+        ("bin", 2.0, 4.0),
+        ("lshape", 6.0, 2.0),
+        ("plate_hole", 2 * np.pi * 0.25, 8.0),
+    ],
+)
 def test_bundled_meshes_load_with_their_parts(meshes, name, open_len, wall_len):
     dom = fs.Domain.from_file(meshes / f"{name}.msh")
     L = lambda f: dom.facet_lengths(f).sum()
@@ -23,8 +30,9 @@ def test_msh22_and_msh41_give_the_same_domain(meshes):
     a = fs.Domain.from_file(meshes / "bin.msh")
     b = fs.Domain.from_file(meshes / "bin_v22.msh")
     assert a.nnodes == b.nnodes and a.ntriangles == b.ntriangles
-    np.testing.assert_allclose(np.sort(a.facet_midpoints(a.open_facets)[0]),
-                               np.sort(b.facet_midpoints(b.open_facets)[0]))
+    np.testing.assert_allclose(
+        np.sort(a.facet_midpoints(a.open_facets)[0]), np.sort(b.facet_midpoints(b.open_facets)[0])
+    )
 
 
 def test_predicate_open_rest_is_wall():

@@ -25,8 +25,9 @@ class HeatModel:
         self.space = p1_space(domain.mesh)
         self.h0 = np.zeros(self.space.nnodes)
         self.V = self.space.node_volumes()
-        self.initial_configuration = Configuration(domain, np.ones(domain.ntriangles),
-                                                   fs.inputs.sources.as_source(source))
+        self.initial_configuration = Configuration(
+            domain, np.ones(domain.ntriangles), fs.inputs.sources.as_source(source)
+        )
         self.configure(self.initial_configuration)
 
     # what every model supplies ------------------------------------------------------
@@ -62,14 +63,19 @@ class HeatModel:
         h = state["h"]
         h1, F, out = self._solve(h, t, dt)
         error = np.nan
-        if estimate:        # Euler against trapezoid: dt / 2 |f(h1) - f(h)|, tol 1e-3
+        if estimate:  # Euler against trapezoid: dt / 2 |f(h1) - f(h)|, tol 1e-3
             K = self.space.K
             e = 0.5 * dt * (K @ (h1 - h)) / self.V
             e[self.fixed] = 0.0
-            error = float(np.sqrt(self.V @ e ** 2) / (1e-3 * max(np.sqrt(self.V @ h1 ** 2),
-                                                                 1e-12)))
-        return StepOutcome(state={"h": h1}, error=error, inflow=float(dt * F.sum()),
-                           outflow=out, iterations=1, linear_solves=1)
+            error = float(np.sqrt(self.V @ e**2) / (1e-3 * max(np.sqrt(self.V @ h1**2), 1e-12)))
+        return StepOutcome(
+            state={"h": h1},
+            error=error,
+            inflow=float(dt * F.sum()),
+            outflow=out,
+            iterations=1,
+            linear_solves=1,
+        )
 
     def record(self, state):
         vol = diagnostics.volume(self.space, state["h"])
@@ -91,8 +97,7 @@ class HeatModel:
         pass
 
     def make_result(self, *, state, **run):
-        return RunResult(h=state["h"], h0=self.h0, domain=self.initial_configuration.domain,
-                         **run)
+        return RunResult(h=state["h"], h0=self.h0, domain=self.initial_configuration.domain, **run)
 
 
 @pytest.fixture(scope="module")
@@ -104,8 +109,8 @@ def test_third_model_reaches_the_exact_steady_state(disc):
     # -Delta h = 1 on the unit disc, h = 0 on the circle: h = (1 - r^2) / 4
     res = run_model(HeatModel(disc), t_end=3.0, dt=0.1)
     x, y = disc.mesh.p
-    exact = (1 - x ** 2 - y ** 2) / 4
-    assert np.abs(res.h - exact).max() < 5e-3               # O(h^2) at h = 0.1
+    exact = (1 - x**2 - y**2) / 4
+    assert np.abs(res.h - exact).max() < 5e-3  # O(h^2) at h = 0.1
     # steady: everything that falls leaves, at the rate |Omega| w
     rate = (res.outflow[-1] - res.outflow[-2]) / 0.1
     assert rate == pytest.approx(disc.area, rel=1e-3)

@@ -12,8 +12,15 @@ from femsand.io.vtk import read_pvd
 from femsand.mesh.p1 import p1_space
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-NAMES = ["cone_on_disk", "roof_table", "bin_walls", "lshape_table", "windrow", "avalanche",
-         "outflow_parts"]
+NAMES = [
+    "cone_on_disk",
+    "roof_table",
+    "bin_walls",
+    "lshape_table",
+    "windrow",
+    "avalanche",
+    "outflow_parts",
+]
 
 
 def _load(name):
@@ -90,9 +97,10 @@ CHECKS = {
     "roof_table": lambda r: _roof(r, 1.0, 1.0),
     "lshape_table": lambda r: _roof(r, 1.0, 1.0),
     "bin_walls": lambda r: _below_roof(r, 0.8),
-    "windrow": lambda r: (_below_roof(r, 0.7),
-                          np.testing.assert_allclose(r.inflow[-1], 0.4 * r.times[-1],
-                                                     rtol=1e-9)),
+    "windrow": lambda r: (
+        _below_roof(r, 0.7),
+        np.testing.assert_allclose(r.inflow[-1], 0.4 * r.times[-1], rtol=1e-9),
+    ),
     "avalanche": _avalanche,
     "outflow_parts": _parts,
 }

@@ -32,8 +32,9 @@ def test_mass_and_stiffness_equal_scikit_fem_assembly(space):
 
 
 def test_stiffness_is_gradient_product_and_kills_constants(space):
-    GtAG = (space.Gx.T @ (space.area[:, None] * space.Gx.toarray())
-            + space.Gy.T @ (space.area[:, None] * space.Gy.toarray()))
+    GtAG = space.Gx.T @ (space.area[:, None] * space.Gx.toarray()) + space.Gy.T @ (
+        space.area[:, None] * space.Gy.toarray()
+    )
     assert np.abs(space.K.toarray() - GtAG).max() <= 1e-12 * np.abs(GtAG).max()
     assert np.abs(space.K @ np.ones(space.nnodes)).max() <= 1e-12
 
@@ -43,8 +44,16 @@ def test_mass_integrates_linear_functions_exactly(space):
     one = np.ones(space.nnodes)
     # int (1 + x)(2 - y) over the polygonal disc, from the exact P1 integral of the product
     u, v = 1.0 + x, 2.0 - y
-    exact = float(np.sum(space.area * (u[space.mesh.t].sum(0) * v[space.mesh.t].sum(0)
-                                       + (u[space.mesh.t] * v[space.mesh.t]).sum(0)) / 12.0))
+    exact = float(
+        np.sum(
+            space.area
+            * (
+                u[space.mesh.t].sum(0) * v[space.mesh.t].sum(0)
+                + (u[space.mesh.t] * v[space.mesh.t]).sum(0)
+            )
+            / 12.0
+        )
+    )
     assert abs(u @ space.M @ v - exact) <= 1e-12 * abs(exact)
     assert abs(one @ space.M @ one - space.area.sum()) <= 1e-12
     assert np.allclose(space.M @ one, space.node_volumes(), rtol=1e-12)

@@ -10,8 +10,9 @@ from scipy.spatial import Delaunay
 
 import femsand as fs
 
-FUZZ = settings(max_examples=40, deadline=None, derandomize=True,
-                suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
 
 weird = st.sampled_from([0.0, -1.0, 1e-300, 1e300, np.nan, np.inf, -np.inf, 1.0, 0.5, 3])
 
@@ -23,12 +24,22 @@ def _mesh(n, seed):
     return pts.T.copy(), t
 
 
-MUTATIONS = ["none", "duplicate_node", "inverted", "degenerate", "non_manifold", "unused_node",
-             "nan_node", "bad_index", "empty", "collinear"]
+MUTATIONS = [
+    "none",
+    "duplicate_node",
+    "inverted",
+    "degenerate",
+    "non_manifold",
+    "unused_node",
+    "nan_node",
+    "bad_index",
+    "empty",
+    "collinear",
+]
 
 
 def _mutate(p, t, kind, rng):
-    if kind == "duplicate_node":          # a node twice: the copy is used by one triangle
+    if kind == "duplicate_node":  # a node twice: the copy is used by one triangle
         p = np.hstack((p, p[:, :1]))
         t = t.copy()
         j = int(np.nonzero((t == 0).any(axis=0))[0][0])
@@ -78,7 +89,7 @@ def test_fuzzed_meshes(n, seed, kind):
     try:
         mesh = skfem.MeshTri(p, t)
     except Exception:
-        return                            # scikit-fem itself refuses it: not our input
+        return  # scikit-fem itself refuses it: not our input
     try:
         res = _one_step(fs.Domain(mesh))
     except fs.FemsandError:
@@ -90,14 +101,24 @@ def test_fuzzed_meshes(n, seed, kind):
 
 
 @FUZZ
-@given(spec=st.one_of(
-    st.sampled_from(["all", "rest", "open", "wall", "left", "nonexistent", "", "ALL"]),
-    st.lists(st.sampled_from(["left", "right", "top", "bottom", "nope"]), max_size=4),
-    st.lists(st.integers(-5, 400), max_size=6).map(np.array),
-    st.sampled_from([lambda x, y: x < 0.5, lambda x, y: np.ones(3, bool), lambda x, y: 1.0,
-                     lambda x, y: np.nan * x, lambda x, y: "yes"]),
-    st.just(np.array([0.5, 1.5]))),
-    other=st.sampled_from([None, "rest", "all", "left"]))
+@given(
+    spec=st.one_of(
+        st.sampled_from(["all", "rest", "open", "wall", "left", "nonexistent", "", "ALL"]),
+        st.lists(st.sampled_from(["left", "right", "top", "bottom", "nope"]), max_size=4),
+        st.lists(st.integers(-5, 400), max_size=6).map(np.array),
+        st.sampled_from(
+            [
+                lambda x, y: x < 0.5,
+                lambda x, y: np.ones(3, bool),
+                lambda x, y: 1.0,
+                lambda x, y: np.nan * x,
+                lambda x, y: "yes",
+            ]
+        ),
+        st.just(np.array([0.5, 1.5])),
+    ),
+    other=st.sampled_from([None, "rest", "all", "left"]),
+)
 def test_fuzzed_boundary_specs(spec, other):
     mesh = fs.Domain.rectangle((0, 0), (1, 1), h=0.25).mesh
     try:
@@ -111,16 +132,25 @@ def test_fuzzed_boundary_specs(spec, other):
 
 
 @FUZZ
-@given(k=weird, support=st.one_of(weird, st.just(lambda x, y: np.nan * x),
-                                  st.just(lambda x, y: 5 * x), st.just(np.zeros(3))),
-       rate=weird, center=st.tuples(weird, weird), t_end=weird, dt=weird)
+@given(
+    k=weird,
+    support=st.one_of(
+        weird, st.just(lambda x, y: np.nan * x), st.just(lambda x, y: 5 * x), st.just(np.zeros(3))
+    ),
+    rate=weird,
+    center=st.tuples(weird, weird),
+    t_end=weird,
+    dt=weird,
+)
 def test_fuzzed_fields_sources_and_times(k, support, rate, center, t_end, dt):
     dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.34)
     try:
-        src = fs.PointSource(center, rate) + fs.UniformSource(abs(rate) if np.isfinite(rate) else 1.0)
+        src = fs.PointSource(center, rate) + fs.UniformSource(
+            abs(rate) if np.isfinite(rate) else 1.0
+        )
         model = fs.VariationalModel(dom, k=k, support=support, source=src)
         if np.isfinite(t_end) and np.isfinite(dt) and dt > 0 and t_end / dt > 50:
-            return                        # a valid but long run: not what this test is about
+            return  # a valid but long run: not what this test is about
         res = model.run(t_end=t_end, dt=dt)
     except fs.FemsandError:
         return

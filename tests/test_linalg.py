@@ -38,16 +38,17 @@ def test_unknown_method():
         SPDSolver(sp.eye(3), method="magic")
 
 
-@pytest.mark.skipif(not subnormal_flushing_available(),
-                    reason="floating-point mode control only on x86-64 Linux")
+@pytest.mark.skipif(
+    not subnormal_flushing_available(), reason="floating-point mode control only on x86-64 Linux"
+)
 def test_flush_subnormals_flushes_inside_and_restores_after():
     normal = np.array([1e-300])
-    sub = normal * 1e-10                                # 1e-310: subnormal
+    sub = normal * 1e-10  # 1e-310: subnormal
     assert sub[0] > 0.0
     with flush_subnormals():
-        assert (normal * 1e-10)[0] == 0.0               # subnormal results flushed
-        assert (sub * 1e10)[0] == 0.0                   # subnormal inputs read as zero
-        assert (normal * 10.0)[0] == 1e-299             # normal numbers untouched
+        assert (normal * 1e-10)[0] == 0.0  # subnormal results flushed
+        assert (sub * 1e10)[0] == 0.0  # subnormal inputs read as zero
+        assert (normal * 10.0)[0] == 1e-299  # normal numbers untouched
     assert (normal * 1e-10)[0] > 0.0
     assert (sub * 1e10)[0] > 0.0
 

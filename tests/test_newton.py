@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from projection_cases import mass_matrix, p1_gradients
 
 from femsand.solvers.newton import CHOLMOD_BINDINGS, Factor, HAssembler, _binding_available
 from femsand.solvers.projection import ProjectionProblem
-from projection_cases import mass_matrix, p1_gradients
 
 BACKENDS = ["superlu", *CHOLMOD_BINDINGS]
 
@@ -18,15 +18,27 @@ def problem():
     mesh = skfem.MeshTri.init_circle(3)
     Gx, Gy, area = p1_gradients(mesh)
     M = sp.diags(np.asarray(mass_matrix(mesh).sum(axis=1)).ravel())
-    return ProjectionProblem(M=M, b=np.ones(mesh.p.shape[1]), Gx=Gx, Gy=Gy, c=np.zeros((area.size, 2)),
-                             area=area, k=np.ones(area.size))
+    return ProjectionProblem(
+        M=M,
+        b=np.ones(mesh.p.shape[1]),
+        Gx=Gx,
+        Gy=Gy,
+        c=np.zeros((area.size, 2)),
+        area=area,
+        k=np.ones(area.size),
+    )
 
 
 def full_H(problem, b00, b01, b11):
     """M + sum_T G_T^T B_T G_T built independently with scipy products."""
     Gx, Gy, D = problem.Gx, problem.Gy, sp.diags
-    return (problem.M + Gx.T @ D(b00) @ Gx + Gx.T @ D(b01) @ Gy + Gy.T @ D(b01) @ Gx
-            + Gy.T @ D(b11) @ Gy).toarray()
+    return (
+        problem.M
+        + Gx.T @ D(b00) @ Gx
+        + Gx.T @ D(b01) @ Gy
+        + Gy.T @ D(b01) @ Gx
+        + Gy.T @ D(b11) @ Gy
+    ).toarray()
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -70,20 +70,34 @@ def assert_picture(img_or_path, min_std=8.0, min_colors=16):
 # ---------------------------------------------------------------------- plot_surface
 @pytest.mark.parametrize("color_by", plotting.COLOR_BY)
 def test_plot_surface_of_a_result_for_every_field(run, tmp_path, color_by):
-    png = plotting.plot_surface(run, tmp_path / f"{color_by}.png", color_by=color_by,
-                                window_size=SMALL)
+    png = plotting.plot_surface(
+        run, tmp_path / f"{color_by}.png", color_by=color_by, window_size=SMALL
+    )
     assert png == tmp_path / f"{color_by}.png"
     assert assert_picture(png).shape[:2] == (SMALL[1], SMALL[0])
 
 
 def test_plot_surface_reads_pvd_steps_and_vtu(run, tmp_path):
     steps = read_pvd(run.output)
-    first = plotting.plot_surface(run.output, tmp_path / "first.png", time_index=0,
-                                  window_size=SMALL, camera="top")
-    last = plotting.plot_surface(run.output, tmp_path / "last.png", color_by="flux",
-                                 window_size=SMALL, show_edges=True, warp="auto")
-    vtu = plotting.plot_surface(steps[2][1], tmp_path / "vtu.png", color_by="slope",
-                                window_size=SMALL, camera=(20, 45), title="custom")
+    first = plotting.plot_surface(
+        run.output, tmp_path / "first.png", time_index=0, window_size=SMALL, camera="top"
+    )
+    last = plotting.plot_surface(
+        run.output,
+        tmp_path / "last.png",
+        color_by="flux",
+        window_size=SMALL,
+        show_edges=True,
+        warp="auto",
+    )
+    vtu = plotting.plot_surface(
+        steps[2][1],
+        tmp_path / "vtu.png",
+        color_by="slope",
+        window_size=SMALL,
+        camera=(20, 45),
+        title="custom",
+    )
     for png in (first, last, vtu):
         assert_picture(png)
     # the flat initial state and the grown pile are different pictures
@@ -107,8 +121,7 @@ def test_duck_typed_result_with_nodal_m_like_bcre(run, tmp_path):
     """Anything with .domain and .h works; m may be nodal; flux may be missing."""
     n = run.domain.nnodes
     res = SimpleNamespace(domain=run.domain, h=run.h, m=np.linspace(0, 1, n), t=0.3)
-    assert_picture(plotting.plot_surface(res, tmp_path / "m.png", color_by="m",
-                                         window_size=SMALL))
+    assert_picture(plotting.plot_surface(res, tmp_path / "m.png", color_by="m", window_size=SMALL))
     snap = plotting.load_snapshot(res)
     assert snap.field("m")[1] == "point" and snap.time == 0.3
     assert snap.field("slope")[1] == "cell"  # computed from h
@@ -116,22 +129,29 @@ def test_duck_typed_result_with_nodal_m_like_bcre(run, tmp_path):
         plotting.plot_surface(res, tmp_path / "f.png", color_by="flux")
     # and a VTU with nodal h, thickness, m only (what the BCRE model writes)
     vtu = tmp_path / "bcre.vtu"
-    write_vtu(vtu, run.domain.mesh.p, run.domain.mesh.t,
-              {"h": run.h, "thickness": run.h, "m": res.m}, {})
-    assert_picture(plotting.plot_surface(vtu, tmp_path / "bcre.png", color_by="m",
-                                         window_size=SMALL))
+    write_vtu(
+        vtu, run.domain.mesh.p, run.domain.mesh.t, {"h": run.h, "thickness": run.h, "m": res.m}, {}
+    )
+    assert_picture(
+        plotting.plot_surface(vtu, tmp_path / "bcre.png", color_by="m", window_size=SMALL)
+    )
     ax = plotting.plot_profile(vtu, (-1, 0), (1, 0), fields=("h", "support", "m"))
     assert len(ax.figure.axes) == 2  # m against the right axis; no support to draw
 
 
 # ---------------------------------------------------------------------- matplotlib
 def test_plot_profile_of_result_and_of_several_pvd_times(run, tmp_path):
-    one = plotting.plot_profile(run, (-1, 0), (1, 0), tmp_path / "one.png",
-                                exact=fs.analytic.cone)
+    one = plotting.plot_profile(run, (-1, 0), (1, 0), tmp_path / "one.png", exact=fs.analytic.cone)
     assert_picture(one)
-    many = plotting.plot_profile(run.output, (-1, -0.2), (1, 0.2), tmp_path / "many.png",
-                                 times="all", exact=lambda x, y, t: fs.analytic.cone(x, y, t),
-                                 fields=("h", "support", "slope"))
+    many = plotting.plot_profile(
+        run.output,
+        (-1, -0.2),
+        (1, 0.2),
+        tmp_path / "many.png",
+        times="all",
+        exact=lambda x, y, t: fs.analytic.cone(x, y, t),
+        fields=("h", "support", "slope"),
+    )
     assert_picture(many)
     ax = plotting.plot_profile(run.output, (-1, 0), (1, 0), times=[0.1, 0.3], n=50)
     h_lines = [ln for ln in ax.get_lines() if ln.get_label().startswith("height")]
@@ -158,8 +178,9 @@ def test_plot_history_of_result_and_of_pvd(run, tmp_path):
 
 # ---------------------------------------------------------------------- animations, CLI
 def test_animate_has_one_frame_per_step(run, tmp_path):
-    gif = plotting.animate(run.output, tmp_path / "run.gif", color_by="thickness", fps=4,
-                           window_size=SMALL)
+    gif = plotting.animate(
+        run.output, tmp_path / "run.gif", color_by="thickness", fps=4, window_size=SMALL
+    )
     import imageio.v3 as iio
 
     frames = iio.imread(gif, index=None)
@@ -176,9 +197,16 @@ def test_animate_every_other_step_keeps_the_last(run, tmp_path):
 
 
 def test_history_of_a_bcre_like_result_counts_the_rolling_layer(run):
-    res = SimpleNamespace(domain=run.domain, h=run.h, times=run.times, lam=0.5,
-                          volume=run.volume - 0.5 * run.times, rolling_volume=run.times,
-                          inflow=run.inflow, outflow=run.outflow)
+    res = SimpleNamespace(
+        domain=run.domain,
+        h=run.h,
+        times=run.times,
+        lam=0.5,
+        volume=run.volume - 0.5 * run.times,
+        rolling_volume=run.times,
+        inflow=run.inflow,
+        outflow=run.outflow,
+    )
     fig = plotting.plot_history(res)
     labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
     assert any("rolling layer" in lb for lb in labels)
@@ -187,8 +215,7 @@ def test_history_of_a_bcre_like_result_counts_the_rolling_layer(run):
 
 
 def test_render_writes_png_and_gif(run, tmp_path):
-    out = plotting.render(run.output, tmp_path / "r.png", gif=tmp_path / "r.gif",
-                          color_by="flux")
+    out = plotting.render(run.output, tmp_path / "r.png", gif=tmp_path / "r.gif", color_by="flux")
     assert out == [tmp_path / "r.png", tmp_path / "r.gif"]
     assert_picture(out[0])
     assert out[1].stat().st_size > 1000
@@ -196,9 +223,11 @@ def test_render_writes_png_and_gif(run, tmp_path):
 
 # ---------------------------------------------------------------------- errors
 def test_unknown_color_by_lists_the_choices(run, tmp_path):
-    for call in (lambda: plotting.plot_surface(run, tmp_path / "x.png", color_by="height"),
-                 lambda: plotting.animate(run.output, tmp_path / "x.gif", color_by="q"),
-                 lambda: plotting.render(run.output, tmp_path / "x.png", color_by="q")):
+    for call in (
+        lambda: plotting.plot_surface(run, tmp_path / "x.png", color_by="height"),
+        lambda: plotting.animate(run.output, tmp_path / "x.gif", color_by="q"),
+        lambda: plotting.render(run.output, tmp_path / "x.png", color_by="q"),
+    ):
         with pytest.raises(ValueError, match=r"unknown color_by .*'h', 'thickness', 'flux'"):
             call()
     with pytest.raises(ValueError, match="unknown profile field 'height'"):
@@ -208,11 +237,13 @@ def test_unknown_color_by_lists_the_choices(run, tmp_path):
 
 def test_missing_files_are_named(tmp_path):
     missing = tmp_path / "nope.pvd"
-    for call in (lambda: plotting.plot_surface(missing, tmp_path / "x.png"),
-                 lambda: plotting.plot_profile(missing, (0, 0), (1, 0)),
-                 lambda: plotting.plot_history(missing),
-                 lambda: plotting.animate(missing, tmp_path / "x.gif"),
-                 lambda: plotting.render(missing, tmp_path / "x.png")):
+    for call in (
+        lambda: plotting.plot_surface(missing, tmp_path / "x.png"),
+        lambda: plotting.plot_profile(missing, (0, 0), (1, 0)),
+        lambda: plotting.plot_history(missing),
+        lambda: plotting.animate(missing, tmp_path / "x.gif"),
+        lambda: plotting.render(missing, tmp_path / "x.png"),
+    ):
         with pytest.raises(FileNotFoundError, match="nope.pvd"):
             call()
 

@@ -46,13 +46,16 @@ def test_sums_callables_and_numbers(space):
     assert fs.inputs.sources.as_source(None).load(space, 0).sum() == 0.0
 
 
-@pytest.mark.parametrize("make, match", [
-    (lambda: fs.PointSource((0, 0), -1.0), "rate must be >= 0"),
-    (lambda: fs.PointSource((0, np.nan), 1.0), "two finite coordinates"),
-    (lambda: fs.DiskSource((0, 0), 0.0, 1.0), "radius must be positive"),
-    (lambda: fs.UniformSource(np.inf), "finite"),
-    (lambda: fs.inputs.sources.as_source("lots"), "cannot use 'lots' as a source"),
-])
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: fs.PointSource((0, 0), -1.0), "rate must be >= 0"),
+        (lambda: fs.PointSource((0, np.nan), 1.0), "two finite coordinates"),
+        (lambda: fs.DiskSource((0, 0), 0.0, 1.0), "radius must be positive"),
+        (lambda: fs.UniformSource(np.inf), "finite"),
+        (lambda: fs.inputs.sources.as_source("lots"), "cannot use 'lots' as a source"),
+    ],
+)
 def test_bad_sources(make, match):
     with pytest.raises(ValueError, match=match):
         make()

@@ -21,13 +21,14 @@ def test_removing_a_wall_triggers_an_avalanche():
     dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.05, open="bottom")
     k = 0.8
     model = fs.VariationalModel(dom, k=k, source=1.0)
-    res = model.run(t_end=1.5, dt=0.25,
-                    events=[fs.Event(1.25, open=["bottom", "top"], source=None)])
+    res = model.run(
+        t_end=1.5, dt=0.25, events=[fs.Event(1.25, open=["bottom", "top"], source=None)]
+    )
     i = int(np.argmin(np.abs(res.times - 1.25)))
-    assert res.volume[i] == pytest.approx(k / 2, rel=1e-6)         # k y held by the walls
+    assert res.volume[i] == pytest.approx(k / 2, rel=1e-6)  # k y held by the walls
     y = dom.mesh.p[1]
     roof = k * np.minimum(y, 1 - y)
-    assert np.abs(res.h - roof).max() < 0.05                          # ridge rounding O(h)
+    assert np.abs(res.h - roof).max() < 0.05  # ridge rounding O(h)
     assert res.volume[-1] == pytest.approx(k / 4, rel=0.03)
     jump = res.outflow_by_part["top"][-1] - res.outflow_by_part["top"][i]
     assert jump == pytest.approx(res.volume[i] - res.volume[-1], rel=1e-5)
@@ -44,11 +45,16 @@ def test_removing_a_wall_triggers_an_avalanche():
 def test_k_drop_event_conserves_mass_in_a_closed_box():
     dom = fs.Domain.rectangle((-0.5, -0.5), (0.5, 0.5), h=0.08, open=[], wall="all")
     res = fs.VariationalModel(dom, k=1.0, source=fs.PointSource((0, 0), 1.0)).run(
-        t_end=0.4, dt=0.1, events=[fs.Event(0.2, k=0.5)])
+        t_end=0.4, dt=0.1, events=[fs.Event(0.2, k=0.5)]
+    )
     np.testing.assert_allclose(res.volume, res.inflow, rtol=1e-10)
-    assert res.max_slope_ratio.max() <= 1 + 1e-6          # against the k of each step
-    assert fs.diagnostics.max_slope_ratio(
-        fs.mesh.p1.p1_space(dom.mesh), res.h, np.full(dom.ntriangles, 0.5)) <= 1 + 1e-6
+    assert res.max_slope_ratio.max() <= 1 + 1e-6  # against the k of each step
+    assert (
+        fs.diagnostics.max_slope_ratio(
+            fs.mesh.p1.p1_space(dom.mesh), res.h, np.full(dom.ntriangles, 0.5)
+        )
+        <= 1 + 1e-6
+    )
 
 
 def test_time_window_delivers_exact_volume():

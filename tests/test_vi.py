@@ -17,7 +17,8 @@ def test_growing_cone_apex_and_volume():
     dom = fs.Domain.disk(1.0, h=0.02)
     Q, k, t_end = 1.0, 1.0, 0.5
     res = fs.VariationalModel(dom, k=k, source=fs.PointSource((0.0, 0.0), Q)).run(
-        t_end=t_end, dt=0.125)
+        t_end=t_end, dt=0.125
+    )
     H = analytic.cone_height(t_end, Q, k)
     assert abs(res.h.max() / H - 1.0) < 0.02
     np.testing.assert_allclose(res.volume, Q * res.times, rtol=1e-6, atol=1e-12)
@@ -27,6 +28,7 @@ def test_growing_cone_apex_and_volume():
     # rings it is the radial flux of the exact cone during the last step,
     # (Q - pi r^2 dH/dt) / (2 pi r), exact in time for the implicit step.
     from femsand.mesh.p1 import p1_space
+
     area = p1_space(dom.mesh).area
     x, y = dom.mesh.p[:, dom.mesh.t].mean(axis=1)
     r = np.hypot(x, y)
@@ -36,7 +38,7 @@ def test_growing_cone_apex_and_volume():
         ring = (r > r1) & (r < r1 + 0.1)
         mean = (radial[ring] * area[ring]).sum() / area[ring].sum()
         rm = r1 + 0.05
-        exact = (Q - np.pi * rm ** 2 * dH / 0.125) / (2 * np.pi * rm)
+        exact = (Q - np.pi * rm**2 * dH / 0.125) / (2 * np.pi * rm)
         assert mean == pytest.approx(exact, rel=0.03)
     np.testing.assert_allclose(res.m * k, np.hypot(*res.flux.T))
 
@@ -48,7 +50,7 @@ def test_uniform_source_on_open_table_converges():
         x, y = dom.mesh.p
         d = 1.0 - np.maximum(np.abs(x), np.abs(y))
         model = fs.VariationalModel(dom, k=1.0, source=1.0)
-        for t in (0.5, 2.0):        # filling (plateau at w t) and steady roof k d
+        for t in (0.5, 2.0):  # filling (plateau at w t) and steady roof k d
             res = model.run(t_end=t, dt=t / 2)
             errors[h, t] = np.abs(res.h - analytic.table(d, t, 1.0)).max()
             _check_admissible(res)
@@ -57,7 +59,7 @@ def test_uniform_source_on_open_table_converges():
         e = [errors[h, t] for h in (0.2, 0.1, 0.05)]
         assert e[0] > e[1] > e[2], e
         assert e[2] < 0.01
-        assert np.log2(e[0] / e[2]) / 2 > 0.4          # observed order of the max error
+        assert np.log2(e[0] / e[2]) / 2 > 0.4  # observed order of the max error
 
 
 def test_walls_hold_material_up_to_the_open_side():
@@ -74,20 +76,22 @@ def test_walls_hold_material_up_to_the_open_side():
 def test_closed_container_conserves_volume_exactly():
     dom = fs.Domain.rectangle((-0.5, -0.5), (0.5, 0.5), h=0.05, open=[], wall="all")
     res = fs.VariationalModel(dom, k=1.0, source=fs.PointSource((0.0, 0.0), 1.0)).run(
-        t_end=1.0, dt=0.1)
+        t_end=1.0, dt=0.1
+    )
     np.testing.assert_allclose(res.volume, res.inflow, rtol=1e-10, atol=1e-14)
     assert np.all(res.outflow == 0.0)
     # the balance above holds by the correction along the constants; what the solver
     # itself got wrong before it is the drift: the dual residual (tol 1e-10) bounds it
-    assert np.abs(res.volume_drift).max() < 1e-8 * 0.1     # measured 1.2e-13
+    assert np.abs(res.volume_drift).max() < 1e-8 * 0.1  # measured 1.2e-13
     _check_admissible(res)
     # floor covered at t = 1: h = c - k |x|, with c fixed by the volume
     x, y = dom.mesh.p
     r = np.hypot(x, y)
     from femsand.mesh.p1 import p1_space
+
     c0 = p1_space(dom.mesh).integrate(r) / dom.area
     exact = analytic.closed_container(x, y, 1.0, area=dom.area, c0=c0)
-    assert np.abs(res.h - exact).max() < 0.04          # P1 cone: O(h) near the apex
+    assert np.abs(res.h - exact).max() < 0.04  # P1 cone: O(h) near the apex
     # the level c(t) with dc/dt = Q / |Omega|
     assert np.median(res.h + r) == pytest.approx(exact[0] + r[0], rel=5e-3)
 
@@ -95,8 +99,9 @@ def test_closed_container_conserves_volume_exactly():
 def test_sloped_support_stays_below_and_above():
     dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.1)
     support = lambda x, y: 0.4 * x + 0.2 * y
-    res = fs.VariationalModel(dom, k=1.0, support=support,
-                              source=fs.DiskSource((0.5, 0.5), 0.1, 1.0)).run(t_end=0.2, dt=0.05)
+    res = fs.VariationalModel(
+        dom, k=1.0, support=support, source=fs.DiskSource((0.5, 0.5), 0.1, 1.0)
+    ).run(t_end=0.2, dt=0.05)
     assert np.all(res.h >= res.h0 - 1e-9)
     _check_admissible(res)
     assert res.balance_error.max() < 1e-8
@@ -114,8 +119,9 @@ def test_solvers_agree_with_clarabel(solver, tol, case):
         kw = dict(k=0.8, source=fs.DiskSource((0.3, 0.6), 0.2, 2.0))
     else:
         dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.15, open="left")
-        kw = dict(k=1.2, support=lambda x, y: 0.3 * y, source=[fs.PointSource((0.6, 0.5), 1.0),
-                                                                0.5])
+        kw = dict(
+            k=1.2, support=lambda x, y: 0.3 * y, source=[fs.PointSource((0.6, 0.5), 1.0), 0.5]
+        )
     # the reference: Clarabel at gap 1e-12 (its error in h behaves like sqrt(gap))
     ref = fs.VariationalModel(dom, solver="clarabel", tol=1e-12, **kw).run(t_end=0.2, dt=0.1)
     res = fs.VariationalModel(dom, solver=solver, tol=tol, **kw).run(t_end=0.2, dt=0.1)
@@ -125,22 +131,30 @@ def test_solvers_agree_with_clarabel(solver, tol, case):
 
 
 def test_alg2_non_convergence_raises_with_residual(coarse_disk):
-    model = fs.VariationalModel(coarse_disk, k=1.0, source=fs.PointSource((0, 0), 1.0),
-                                solver="alg2", solver_options=dict(max_iter=5))
+    model = fs.VariationalModel(
+        coarse_disk,
+        k=1.0,
+        source=fs.PointSource((0, 0), 1.0),
+        solver="alg2",
+        solver_options=dict(max_iter=5),
+    )
     with pytest.raises(fs.ConvergenceError, match="did not converge in 5 iterations") as err:
         model.run(t_end=0.1, dt=0.1)
     assert err.value.residual > 1e-8
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(k=0.0), "k .* must be > 0"),
-    (dict(k=-1.0), "k .* must be > 0"),
-    (dict(k=np.nan), "NaN"),
-    (dict(support=np.nan), "support has .* NaN"),
-    (dict(support=lambda x, y: 2.0 * x), "steeper than k"),
-    (dict(source=fs.PointSource((5.0, 0.0), 1.0)), "outside the domain"),
-    (dict(solver="newton"), "unknown solver"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(k=0.0), "k .* must be > 0"),
+        (dict(k=-1.0), "k .* must be > 0"),
+        (dict(k=np.nan), "NaN"),
+        (dict(support=np.nan), "support has .* NaN"),
+        (dict(support=lambda x, y: 2.0 * x), "steeper than k"),
+        (dict(source=fs.PointSource((5.0, 0.0), 1.0)), "outside the domain"),
+        (dict(solver="newton"), "unknown solver"),
+    ],
+)
 def test_bad_model_input(coarse_disk, kwargs, match):
     with pytest.raises(ValueError, match=match):
         fs.VariationalModel(coarse_disk, **{"k": 1.0, **kwargs}).run(t_end=0.1, dt=0.1)
@@ -160,7 +174,7 @@ def test_thousand_steps_in_a_closed_box_conserve_volume():
     res = fs.VariationalModel(dom, k=1.0, source=src).run(t_end=1.0, dt=1e-3)
     assert len(res.times) == 1001
     np.testing.assert_allclose(res.volume, res.inflow, rtol=1e-10, atol=1e-15)
-    assert np.abs(res.volume_drift).max() < 1e-8 * 1e-3    # measured 1.1e-14
+    assert np.abs(res.volume_drift).max() < 1e-8 * 1e-3  # measured 1.1e-14
     _check_admissible(res)
 
 
@@ -169,14 +183,14 @@ def test_auto_solver_warns_once_when_only_superlu(monkeypatch):
 
     monkeypatch.setattr(vi, "cholmod_available", lambda: False)
     monkeypatch.setattr(vi, "_WARNED_NO_CHOLMOD", False)
-    assert vi.auto_solver(1000) == "ipm"            # small: SuperLU is fast enough
+    assert vi.auto_solver(1000) == "ipm"  # small: SuperLU is fast enough
     with pytest.warns(RuntimeWarning, match="pip install cvxopt"):
         assert vi.auto_solver(vi.SUPERLU_IPM_LIMIT + 1) == "clarabel"
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert vi.auto_solver(vi.SUPERLU_IPM_LIMIT + 1) == "clarabel"   # once only
+        assert vi.auto_solver(vi.SUPERLU_IPM_LIMIT + 1) == "clarabel"  # once only
     monkeypatch.setattr(vi, "cholmod_available", lambda: True)
     assert vi.auto_solver(10 * vi.SUPERLU_IPM_LIMIT) == "ipm"
 
@@ -190,7 +204,7 @@ def test_flux_through_the_open_boundary_converges_to_the_outflow():
     for _ in range(4):
         res = fs.VariationalModel(dom, k=1.0, source=1.0).run(t_end=1.5, dt=0.5)
         rate = (res.outflow[-1] - res.outflow[-2]) / 0.5
-        assert rate == pytest.approx(dom.area, rel=1e-8)        # full: out = in
+        assert rate == pytest.approx(dom.area, rel=1e-8)  # full: out = in
         errs.append(abs(fs.diagnostics.open_boundary_flux(dom, res.flux) / rate - 1))
         dom = dom.refined()
     orders = np.log2(np.array(errs[:-1]) / errs[1:])

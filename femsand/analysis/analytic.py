@@ -11,7 +11,7 @@ import numpy as np
 
 def cone_height(t: float, rate: float = 1.0, k: float = 1.0) -> float:
     r"""Apex height of the cone grown by a point source: :math:`\pi H^3 / (3k^2) = Q t`."""
-    return float(np.cbrt(3.0 * k ** 2 * rate * t / np.pi))
+    return float(np.cbrt(3.0 * k**2 * rate * t / np.pi))
 
 
 def cone(x, y, t: float, center=(0.0, 0.0), rate: float = 1.0, k: float = 1.0) -> np.ndarray:
@@ -23,7 +23,7 @@ def cone(x, y, t: float, center=(0.0, 0.0), rate: float = 1.0, k: float = 1.0) -
 
 def cone_arrival_time(distance: float, rate: float = 1.0, k: float = 1.0) -> float:
     r"""Time :math:`t^* = \pi k d^3 / (3 Q)` at which the cone foot reaches distance ``d``."""
-    return float(np.pi * k * distance ** 3 / (3.0 * rate))
+    return float(np.pi * k * distance**3 / (3.0 * rate))
 
 
 def table(distance, t: float, intensity: float, k: float = 1.0) -> np.ndarray:
@@ -32,18 +32,28 @@ def table(distance, t: float, intensity: float, k: float = 1.0) -> np.ndarray:
     return np.minimum(intensity * t, k * np.asarray(distance))
 
 
-def disc_table_flux(r, t: float, intensity: float, radius: float = 1.0, k: float = 1.0) -> np.ndarray:
+def disc_table_flux(
+    r, t: float, intensity: float, radius: float = 1.0, k: float = 1.0
+) -> np.ndarray:
     r"""Flux magnitude on an open disc table under a uniform source:
     :math:`|q| = (w/2)(r^2 - r_0^2)/r` for :math:`r > r_0 = R - w t / k`, else 0."""
     r = np.asarray(r, dtype=float)
     r0 = max(radius - intensity * t / k, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        q = 0.5 * intensity * (r ** 2 - r0 ** 2) / r
+        q = 0.5 * intensity * (r**2 - r0**2) / r
     return np.where(r > r0, q, 0.0)
 
 
-def closed_container(x, y, t: float, area: float, center=(0.0, 0.0), rate: float = 1.0,
-                     k: float = 1.0, c0: float = 0.0) -> np.ndarray:
+def closed_container(
+    x,
+    y,
+    t: float,
+    area: float,
+    center=(0.0, 0.0),
+    rate: float = 1.0,
+    k: float = 1.0,
+    c0: float = 0.0,
+) -> np.ndarray:
     r"""Walls only, floor covered: :math:`h = c(t) - k|x - x_0|` with
     :math:`dc/dt = Q / |\Omega|` (``c0`` is ``c`` at ``t = 0``)."""
     r = np.hypot(np.asarray(x) - center[0], np.asarray(y) - center[1])
@@ -56,12 +66,12 @@ def distance_to_segments(x, y, a: np.ndarray, b: np.ndarray, chunk: int = 4096) 
     pts = np.column_stack((np.ravel(x), np.ravel(y)))
     d = np.empty(len(pts))
     ab = b - a
-    L2 = np.maximum((ab ** 2).sum(axis=1), 1e-300)
+    L2 = np.maximum((ab**2).sum(axis=1), 1e-300)
     for i in range(0, len(pts), chunk):
-        p = pts[i:i + chunk, None, :]
+        p = pts[i : i + chunk, None, :]
         s = np.clip(((p - a) * ab).sum(axis=2) / L2, 0.0, 1.0)
         q = a + s[..., None] * ab
-        d[i:i + chunk] = np.sqrt(((p - q) ** 2).sum(axis=2)).min(axis=1)
+        d[i : i + chunk] = np.sqrt(((p - q) ** 2).sum(axis=2)).min(axis=1)
     return d.reshape(np.shape(x))
 
 

@@ -33,13 +33,16 @@ def balance_error(volume: np.ndarray, inflow: np.ndarray, outflow: np.ndarray) -
 def error_norms(space: P1Space, u: np.ndarray, exact: np.ndarray) -> dict[str, float]:
     """L1, L2 (P1 mass-matrix) and max nodal norms of ``u - exact`` (nodal arrays)."""
     e = u - exact
-    return {"L1": space.integrate(np.abs(e)),
-            "L2": float(np.sqrt(max(e @ (space.M @ e), 0.0))),
-            "Linf": float(np.max(np.abs(e)))}
+    return {
+        "L1": space.integrate(np.abs(e)),
+        "L2": float(np.sqrt(max(e @ (space.M @ e), 0.0))),
+        "Linf": float(np.max(np.abs(e))),
+    }
 
 
-def ring_mean_radial_flux(space: P1Space, flux: np.ndarray, edges: np.ndarray,
-                          center=(0.0, 0.0)) -> np.ndarray:
+def ring_mean_radial_flux(
+    space: P1Space, flux: np.ndarray, edges: np.ndarray, center=(0.0, 0.0)
+) -> np.ndarray:
     r"""Area means of the radial flux :math:`q \cdot \hat r` over the rings
     ``edges[i] < r < edges[i+1]`` (triangles assigned by their centroid).
 
@@ -73,7 +76,7 @@ def open_boundary_flux(domain, flux: np.ndarray) -> float:
     a, b = mesh.facets[:, f]
     p = mesh.p
     d = p[:, b] - p[:, a]
-    n = np.vstack((d[1], -d[0]))                      # normal scaled by the facet length
+    n = np.vstack((d[1], -d[0]))  # normal scaled by the facet length
     outward = ((0.5 * (p[:, a] + p[:, b]) - p[:, mesh.t[:, tri]].mean(axis=1)) * n).sum(0)
     n *= np.sign(outward)
     return float((np.asarray(flux)[tri] * n.T).sum())

@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import csv
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from femsand.mesh.domain import Domain
 from femsand.errors import InputError
+from femsand.mesh.domain import Domain
 from femsand.mesh.p1 import P1Space, locate_points, p1_space
 
 NORMS = ("L1", "L2", "Linf")
@@ -67,8 +67,12 @@ class RefinementTable:
     def rows(self) -> list[dict]:
         out = []
         for i in range(len(self.h)):
-            row = {"level": i, "h": self.h[i], "dofs": int(self.dofs[i]),
-                   "seconds": self.seconds[i]}
+            row = {
+                "level": i,
+                "h": self.h[i],
+                "dofs": int(self.dofs[i]),
+                "seconds": self.seconds[i],
+            }
             for norm, e in self.errors.items():
                 row[f"error_{norm}"] = e[i]
                 row[f"order_{norm}"] = self.orders(norm)[i - 1] if i else float("nan")
@@ -77,15 +81,20 @@ class RefinementTable:
 
     def __str__(self) -> str:
         norms = list(self.errors)
-        head = f"{'level':>5} {'h':>9} {'dofs':>8} " + " ".join(
-            f"{'err ' + n:>11} {'order':>6}" for n in norms) + f" {'time s':>8}"
+        head = (
+            f"{'level':>5} {'h':>9} {'dofs':>8} "
+            + " ".join(f"{'err ' + n:>11} {'order':>6}" for n in norms)
+            + f" {'time s':>8}"
+        )
         lines = [f"refinement study of {self.quantity} against the {self.reference}", head]
         for r in self.rows():
             cells = " ".join(f"{r['error_' + n]:11.3e} {r['order_' + n]:6.2f}" for n in norms)
-            lines.append(f"{r['level']:5d} {r['h']:9.4f} {r['dofs']:8d} {cells} "
-                         f"{r['seconds']:8.2f}")
-        lines.append("fitted orders: " + ", ".join(
-            f"{n} {self.fitted_order(n):.2f}" for n in norms))
+            lines.append(
+                f"{r['level']:5d} {r['h']:9.4f} {r['dofs']:8d} {cells} {r['seconds']:8.2f}"
+            )
+        lines.append(
+            "fitted orders: " + ", ".join(f"{n} {self.fitted_order(n):.2f}" for n in norms)
+        )
         return "\n".join(lines).replace(" nan", "   -").replace("  nan", "    -")
 
     def to_csv(self, path: str | Path) -> Path:
@@ -108,7 +117,9 @@ class RefinementTable:
         fig, ax = plt.subplots(figsize=(6, 4.5))
         for norm, e in self.errors.items():
             ok = np.isfinite(e)
-            ax.loglog(self.h[ok], e[ok], "o-", label=f"{norm} (order {self.fitted_order(norm):.2f})")
+            ax.loglog(
+                self.h[ok], e[ok], "o-", label=f"{norm} (order {self.fitted_order(norm):.2f})"
+            )
         h = self.h
         for p, style in ((1, "k--"), (2, "k:")):
             ref = [e for e in self.errors.values() if np.isfinite(e).any()]
@@ -136,19 +147,25 @@ def _nodal(result, quantity) -> tuple[np.ndarray, str]:
     if quantity in ("flux", "m"):
         v = np.hypot(*np.asarray(result.flux).T) if quantity == "flux" else result.m
         return np.asarray(v, dtype=float), "cells"
-    raise InputError(f"unknown quantity {quantity!r}: use 'h', 'thickness', 'm', 'flux' "
-                     "or a function of the result")
+    raise InputError(
+        f"unknown quantity {quantity!r}: use 'h', 'thickness', 'm', 'flux' "
+        "or a function of the result"
+    )
 
 
 def _norms(space: P1Space, e: np.ndarray, where: str, norms) -> dict:
     if where == "nodes":
-        vals = {"L1": space.integrate(np.abs(e)),
-                "L2": float(np.sqrt(max(e @ (space.M @ e), 0.0))),
-                "Linf": float(np.abs(e).max())}
+        vals = {
+            "L1": space.integrate(np.abs(e)),
+            "L2": float(np.sqrt(max(e @ (space.M @ e), 0.0))),
+            "Linf": float(np.abs(e).max()),
+        }
     else:
-        vals = {"L1": float(space.area @ np.abs(e)),
-                "L2": float(np.sqrt(space.area @ e ** 2)),
-                "Linf": float(np.abs(e).max())}
+        vals = {
+            "L1": float(space.area @ np.abs(e)),
+            "L2": float(np.sqrt(space.area @ e**2)),
+            "Linf": float(np.abs(e).max()),
+        }
     return {n: vals[n] for n in norms}
 
 
@@ -160,16 +177,27 @@ def _prolong(coarse: Domain, fine: Domain, values: np.ndarray, where: str) -> np
         pts = fine.mesh.p[:, fine.mesh.t].mean(axis=1).T
     tri, bary = locate_points(coarse.mesh, pts)
     if (tri < 0).any():
-        raise InputError("refinement levels are not nested (a fine point lies outside the coarse mesh)")
+        raise InputError(
+            "refinement levels are not nested (a fine point lies outside the coarse mesh)"
+        )
     if where == "cells":
         return values[tri]
     return (values[coarse.mesh.t[:, tri]].T * bary).sum(axis=1)
 
 
-def refinement_study(make_model: Callable, domain: Domain, levels: int = 4, *, t_end: float,
-                     dt: float | None = None, dt_refine: bool = False,
-                     exact: Callable | None = None, norms=NORMS, quantity="h",
-                     progress: bool = False) -> RefinementTable:
+def refinement_study(
+    make_model: Callable,
+    domain: Domain,
+    levels: int = 4,
+    *,
+    t_end: float,
+    dt: float | None = None,
+    dt_refine: bool = False,
+    exact: Callable | None = None,
+    norms=NORMS,
+    quantity="h",
+    progress: bool = False,
+) -> RefinementTable:
     """Run ``make_model`` on ``levels`` uniformly refined copies of ``domain``.
 
     Parameters
@@ -211,7 +239,7 @@ def refinement_study(make_model: Callable, domain: Domain, levels: int = 4, *, t
         model = make_model(dom)
         kw = dict(t_end=t_end)
         if dt is not None:
-            kw["dt"] = dt / 2 ** i if dt_refine else dt
+            kw["dt"] = dt / 2**i if dt_refine else dt
         t0 = time.perf_counter()
         res = model.run(**kw)
         secs.append(time.perf_counter() - t0)
@@ -236,7 +264,12 @@ def refinement_study(make_model: Callable, domain: Domain, levels: int = 4, *, t
                 errors[n][i] = e
         reference = "finest level"
     name = quantity if isinstance(quantity, str) else getattr(quantity, "__name__", "quantity")
-    return RefinementTable(h=np.array([d.mesh_size for d in doms]),
-                           dofs=np.array([d.nnodes for d in doms]), errors=errors,
-                           seconds=np.array(secs), quantity=name, reference=reference,
-                           results=results)
+    return RefinementTable(
+        h=np.array([d.mesh_size for d in doms]),
+        dofs=np.array([d.nnodes for d in doms]),
+        errors=errors,
+        seconds=np.array(secs),
+        quantity=name,
+        reference=reference,
+        results=results,
+    )

@@ -30,8 +30,10 @@ def _field(value, xy: np.ndarray, name: str, what: str) -> np.ndarray:
         elif arr.shape == (n,):
             out = arr.copy()
         else:
-            raise InputError(f"{name} must be a number, a function f(x, y) or an array of "
-                             f"{n} {what} values; got an array of shape {arr.shape}")
+            raise InputError(
+                f"{name} must be a number, a function f(x, y) or an array of "
+                f"{n} {what} values; got an array of shape {arr.shape}"
+            )
     if not np.isfinite(out).all():
         bad = int(np.count_nonzero(~np.isfinite(out)))
         raise InputError(f"{name} has {bad} NaN or infinite {what} value(s)")
@@ -79,4 +81,5 @@ def check_support(space: P1Space, h0: np.ndarray, k: np.ndarray, when: str = "")
         raise InputError(
             f"the support is steeper than k{when} on {int((ratio > 1 + 1e-9).sum())} "
             f"triangle(s) (max |grad h0| / k = {ratio.max():.6g} near x={c[0]:.4g}, "
-            f"y={c[1]:.4g}); supports steeper than the angle of repose are not supported")
+            f"y={c[1]:.4g}); supports steeper than the angle of repose are not supported"
+        )

@@ -8,7 +8,6 @@ every source class computes it with :meth:`Source.load`.  Sources add up with ``
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Union
 
 import numpy as np
 from skfem import Basis, ElementTriP1, LinearForm
@@ -35,11 +34,11 @@ class Source:
         """
         return self.load(space, 0.5 * (t0 + t1))
 
-    def between(self, start: float = 0.0, stop: float = np.inf) -> "TimeWindow":
+    def between(self, start: float = 0.0, stop: float = np.inf) -> TimeWindow:
         """This source switched on for ``start <= t < stop`` only."""
         return TimeWindow(self, start, stop)
 
-    def __add__(self, other: "Source") -> "SourceSum":
+    def __add__(self, other: Source) -> SourceSum:
         return SourceSum([self, as_source(other)])
 
     __radd__ = __add__
@@ -75,7 +74,7 @@ class TimeWindow(Source):
 
     steady = False
 
-    def __init__(self, source: "SourceLike", start: float = 0.0, stop: float = np.inf):
+    def __init__(self, source: SourceLike, start: float = 0.0, stop: float = np.inf):
         self.source = as_source(source)
         start, stop = float(start), float(stop)
         if not (np.isfinite(start) and start >= 0) or np.isnan(stop) or stop <= start:
@@ -123,11 +122,21 @@ class MovingSource(Source):
 
     steady = False
 
-    def __init__(self, path, speed: float, rate: float = 1.0, radius: float = 0.0,
-                 start: float = 0.0, mode: str = "stop", substeps: int | None = None):
+    def __init__(
+        self,
+        path,
+        speed: float,
+        rate: float = 1.0,
+        radius: float = 0.0,
+        start: float = 0.0,
+        mode: str = "stop",
+        substeps: int | None = None,
+    ):
         pts = np.asarray(path, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.isfinite(pts).all():
-            raise InputError(f"MovingSource path must be two or more finite (x, y) points, got {path!r}")
+            raise InputError(
+                f"MovingSource path must be two or more finite (x, y) points, got {path!r}"
+            )
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         if seg.sum() <= 0:
             raise InputError("MovingSource path has zero length")
@@ -163,8 +172,9 @@ class MovingSource(Source):
         disk = DiskSource((0.0, 0.0), self.radius, 1.0)
         pts, qw = disk.quadrature(float(np.sqrt(space.area.mean())))
         allp = (centers[:, None, :] + pts[None, :, :]).reshape(-1, 2)
-        return dirac_load(space, allp, (w[:, None] * qw[None, :]).ravel(), "MovingSource",
-                          allow_outside=True)
+        return dirac_load(
+            space, allp, (w[:, None] * qw[None, :]).ravel(), "MovingSource", allow_outside=True
+        )
 
     def load(self, space: P1Space, t: float) -> np.ndarray:
         return self._load_at(space, self.position(t)[None, :])
@@ -178,8 +188,10 @@ class MovingSource(Source):
         return self._load_at(space, self.position(ts))
 
     def __repr__(self) -> str:
-        return (f"MovingSource(path={self.path.tolist()}, speed={self.speed}, rate={self.rate}, "
-                f"radius={self.radius})")
+        return (
+            f"MovingSource(path={self.path.tolist()}, speed={self.speed}, rate={self.rate}, "
+            f"radius={self.radius})"
+        )
 
 
 class PointSource(Source):
@@ -285,8 +297,10 @@ class FunctionSource(Source):
             if not np.isfinite(val).all():
                 raise InputError(f"source function returned NaN or inf at t={t:.6g}")
             if (val < 0).any():
-                raise InputError(f"source function is negative (min {val.min():.3g}) at t={t:.6g}; "
-                                 "sources must be >= 0")
+                raise InputError(
+                    f"source function is negative (min {val.min():.3g}) at t={t:.6g}; "
+                    "sources must be >= 0"
+                )
             return val * v
 
         return form.assemble(self._quadrature_basis(space))
@@ -305,7 +319,7 @@ class NoSource(Source):
         return "NoSource()"
 
 
-SourceLike = Union[Source, Callable, float, int, list, tuple, None]
+SourceLike = Source | Callable | float | int | list | tuple | None
 
 
 def as_source(obj: SourceLike) -> Source:
@@ -325,12 +339,15 @@ def as_source(obj: SourceLike) -> Source:
         return FunctionSource(obj)
     if isinstance(obj, (int, float, np.floating, np.integer)) and not isinstance(obj, bool):
         return UniformSource(float(obj))
-    raise InputError(f"cannot use {obj!r} as a source: give a Source, a callable w(x, y, t), "
-                     "a number (uniform intensity), a list of these, or None")
+    raise InputError(
+        f"cannot use {obj!r} as a source: give a Source, a callable w(x, y, t), "
+        "a number (uniform intensity), a list of these, or None"
+    )
 
 
-def dirac_load(space: P1Space, pts: np.ndarray, weights: np.ndarray, what: str,
-               allow_outside: bool = False) -> np.ndarray:
+def dirac_load(
+    space: P1Space, pts: np.ndarray, weights: np.ndarray, what: str, allow_outside: bool = False
+) -> np.ndarray:
     r"""Load of weighted Dirac masses: :math:`F_i = \sum_j c_j \phi_i(x_j)`."""
     tri, bary = locate_points(space.mesh, pts)
     outside = tri < 0

@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-
 from femsand.errors import InputError
 from femsand.models.variational import SOLVERS
 
@@ -74,11 +73,21 @@ class Case:
             f = f if f.is_absolute() else self.path.parent / f
             dom = Domain.from_file(f, open=m.get("open", "open"), wall=m.get("wall", "wall"))
         elif m["shape"] == "disk":
-            dom = Domain.disk(m.get("radius", 1.0), h=m["h"], center=tuple(m.get("center", (0, 0))),
-                              open=m.get("open"), wall=m.get("wall"))
+            dom = Domain.disk(
+                m.get("radius", 1.0),
+                h=m["h"],
+                center=tuple(m.get("center", (0, 0))),
+                open=m.get("open"),
+                wall=m.get("wall"),
+            )
         else:
-            dom = Domain.rectangle(tuple(m["lower"]), tuple(m["upper"]), h=m["h"],
-                                   open=m.get("open"), wall=m.get("wall"))
+            dom = Domain.rectangle(
+                tuple(m["lower"]),
+                tuple(m["upper"]),
+                h=m["h"],
+                open=m.get("open"),
+                wall=m.get("wall"),
+            )
         n = m.get("refine", 0) if refine is None else refine
         return dom.refined(n) if n else dom
 
@@ -95,9 +104,15 @@ class Case:
             elif kind == "uniform":
                 src = S.UniformSource(s["intensity"])
             else:
-                src = S.MovingSource(s["path"], s["speed"], s["rate"], s.get("radius", 0.0),
-                                     s.get("start", 0.0), s.get("mode", "stop"))
-            if "start" in s or "stop" in s:      # off outside [start, stop)
+                src = S.MovingSource(
+                    s["path"],
+                    s["speed"],
+                    s["rate"],
+                    s.get("radius", 0.0),
+                    s.get("start", 0.0),
+                    s.get("mode", "stop"),
+                )
+            if "start" in s or "stop" in s:  # off outside [start, stop)
                 src = src.between(s.get("start", 0.0), s.get("stop", math.inf))
             out.append(src)
         return S.SourceSum(out) if out else S.NoSource()
@@ -116,14 +131,26 @@ class Case:
         if m.get("type", "variational") == "variational":
             from femsand.models.variational import VariationalModel
 
-            return VariationalModel(domain, k=m.get("k", 1.0), support=self.support(),
-                                    source=self.source(), solver=m.get("solver", "auto"),
-                                    tol=m.get("tol"))
+            return VariationalModel(
+                domain,
+                k=m.get("k", 1.0),
+                support=self.support(),
+                source=self.source(),
+                solver=m.get("solver", "auto"),
+                tol=m.get("tol"),
+            )
         from femsand.models.bcre import BCREModel
 
-        return BCREModel(domain, k=m.get("k", 1.0), nu=m["nu"], lam=m.get("lam", 0.0),
-                         eps_h=m.get("eps_h", 0.0), eps_m=m.get("eps_m", 0.0),
-                         support=self.support(), source=self.source())
+        return BCREModel(
+            domain,
+            k=m.get("k", 1.0),
+            nu=m["nu"],
+            lam=m.get("lam", 0.0),
+            eps_h=m.get("eps_h", 0.0),
+            eps_m=m.get("eps_m", 0.0),
+            support=self.support(),
+            source=self.source(),
+        )
 
     def event_list(self):
         from femsand.run.events import Event
@@ -154,7 +181,8 @@ class Case:
 # ------------------------------------------------------------------ validation
 def _type_name(v) -> str:
     return {bool: "a boolean", str: "a string", list: "a list", dict: "a table"}.get(
-        type(v), "a number" if isinstance(v, _NUM) else type(v).__name__)
+        type(v), "a number" if isinstance(v, _NUM) else type(v).__name__
+    )
 
 
 def _number(v, where, positive=False, nonneg=False):
@@ -176,8 +204,9 @@ def _point(v, where):
 def _boundary(v, where):
     if isinstance(v, str) or (isinstance(v, list) and all(isinstance(s, str) for s in v)):
         return v
-    raise CaseError(f"{where}: expected a boundary group name, a list of names, 'all' or "
-                    f"'rest', got {v!r}")
+    raise CaseError(
+        f"{where}: expected a boundary group name, a list of names, 'all' or 'rest', got {v!r}"
+    )
 
 
 def _keys(table, allowed, where, required=()):
@@ -195,21 +224,31 @@ _SOURCE_KEYS = {
     "point": (("type", "center", "rate", "start", "stop"), ("center", "rate")),
     "disk": (("type", "center", "radius", "rate", "start", "stop"), ("center", "radius", "rate")),
     "uniform": (("type", "intensity", "start", "stop"), ("intensity",)),
-    "moving": (("type", "path", "speed", "rate", "radius", "start", "stop", "mode"),
-               ("path", "speed", "rate")),
+    "moving": (
+        ("type", "path", "speed", "rate", "radius", "start", "stop", "mode"),
+        ("path", "speed", "rate"),
+    ),
 }
 
 
 def validate(raw: dict, path: Path) -> Case:
     """Check every key of a parsed case file; return the :class:`Case`."""
-    _keys(raw, ("mesh", "model", "sources", "time", "events", "output"), "case",
-          required=("mesh", "model", "time"))
+    _keys(
+        raw,
+        ("mesh", "model", "sources", "time", "events", "output"),
+        "case",
+        required=("mesh", "model", "time"),
+    )
     mesh = raw["mesh"]
-    _keys(mesh, ("file", "shape", "radius", "center", "lower", "upper", "h", "open", "wall",
-                 "refine"), "[mesh]")
+    _keys(
+        mesh,
+        ("file", "shape", "radius", "center", "lower", "upper", "h", "open", "wall", "refine"),
+        "[mesh]",
+    )
     if ("file" in mesh) == ("shape" in mesh):
-        raise CaseError("[mesh]: give exactly one of 'file' (a mesh file) or 'shape' "
-                        "('disk' or 'rectangle')")
+        raise CaseError(
+            "[mesh]: give exactly one of 'file' (a mesh file) or 'shape' ('disk' or 'rectangle')"
+        )
     if "file" in mesh:
         if not isinstance(mesh["file"], str):
             raise CaseError(f"[mesh].file: expected a file name, got {mesh['file']!r}")
@@ -240,13 +279,17 @@ def validate(raw: dict, path: Path) -> Case:
     for k in ("open", "wall"):
         if k in mesh:
             _boundary(mesh[k], f"[mesh].{k}")
-    if "refine" in mesh and (not isinstance(mesh["refine"], int) or isinstance(mesh["refine"], bool)
-                             or mesh["refine"] < 0):
+    if "refine" in mesh and (
+        not isinstance(mesh["refine"], int)
+        or isinstance(mesh["refine"], bool)
+        or mesh["refine"] < 0
+    ):
         raise CaseError(f"[mesh].refine: expected an integer >= 0, got {mesh['refine']!r}")
 
     model = raw["model"]
-    _keys(model, ("type", "k", "support", "solver", "tol", "nu", "lam", "eps_h", "eps_m"),
-          "[model]")
+    _keys(
+        model, ("type", "k", "support", "solver", "tol", "nu", "lam", "eps_h", "eps_m"), "[model]"
+    )
     mtype = model.get("type", "variational")
     if mtype not in ("variational", "bcre"):
         raise CaseError(f"[model].type: expected 'variational' or 'bcre', got {mtype!r}")
@@ -266,8 +309,9 @@ def validate(raw: dict, path: Path) -> Case:
             if k in model:
                 raise CaseError(f"[model].{k}: only for type = 'bcre'")
         if "solver" in model and model["solver"] not in SOLVERS:
-            raise CaseError(f"[model].solver: expected one of {', '.join(SOLVERS)}, got "
-                            f"{model['solver']!r}")
+            raise CaseError(
+                f"[model].solver: expected one of {', '.join(SOLVERS)}, got {model['solver']!r}"
+            )
         if "tol" in model:
             _number(model["tol"], "[model].tol", positive=True)
     else:
@@ -289,8 +333,9 @@ def validate(raw: dict, path: Path) -> Case:
         if not isinstance(s, dict) or "type" not in s:
             raise CaseError(f"{where}.type: missing (one of {', '.join(_SOURCE_KEYS)})")
         if s["type"] not in _SOURCE_KEYS:
-            raise CaseError(f"{where}.type: expected one of {', '.join(_SOURCE_KEYS)}, got "
-                            f"{s['type']!r}")
+            raise CaseError(
+                f"{where}.type: expected one of {', '.join(_SOURCE_KEYS)}, got {s['type']!r}"
+            )
         allowed, required = _SOURCE_KEYS[s["type"]]
         _keys(s, allowed, where, required)
         for k in ("rate", "intensity", "speed", "start", "radius"):
@@ -345,8 +390,16 @@ def validate(raw: dict, path: Path) -> Case:
     for k in ("vtk", "png"):
         if k in out and not isinstance(out[k], bool):
             raise CaseError(f"[output].{k}: expected true or false, got {out[k]!r}")
-    return Case(path=path, mesh=mesh, model=model, sources=sources, time=time, events=events,
-                output=out, raw=raw)
+    return Case(
+        path=path,
+        mesh=mesh,
+        model=model,
+        sources=sources,
+        time=time,
+        events=events,
+        output=out,
+        raw=raw,
+    )
 
 
 def load_case(path: str | Path) -> Case:

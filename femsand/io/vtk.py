@@ -26,8 +26,9 @@ def pad3(v: np.ndarray) -> np.ndarray:
     return np.column_stack((v, np.zeros(len(v))))
 
 
-def write_vtu(path: str | os.PathLike, p: np.ndarray, t: np.ndarray, point_data: dict,
-              cell_data: dict) -> None:
+def write_vtu(
+    path: str | os.PathLike, p: np.ndarray, t: np.ndarray, point_data: dict, cell_data: dict
+) -> None:
     """Write one triangle mesh with data as a VTU file (atomically).
 
     Parameters
@@ -38,12 +39,15 @@ def write_vtu(path: str | os.PathLike, p: np.ndarray, t: np.ndarray, point_data:
     """
     path = Path(path)
     pts = pad3(p.T)
-    pd = {k: (pad3(v) if np.ndim(v) == 2 and np.shape(v)[1] == 2 else np.asarray(v))
-          for k, v in point_data.items()}
-    cd = {k: [pad3(v) if np.ndim(v) == 2 and np.shape(v)[1] == 2 else np.asarray(v)]
-          for k, v in cell_data.items()}
-    mesh = meshio.Mesh(pts, [("triangle", np.ascontiguousarray(t.T))], point_data=pd,
-                       cell_data=cd)
+    pd = {
+        k: (pad3(v) if np.ndim(v) == 2 and np.shape(v)[1] == 2 else np.asarray(v))
+        for k, v in point_data.items()
+    }
+    cd = {
+        k: [pad3(v) if np.ndim(v) == 2 and np.shape(v)[1] == 2 else np.asarray(v)]
+        for k, v in cell_data.items()
+    }
+    mesh = meshio.Mesh(pts, [("triangle", np.ascontiguousarray(t.T))], point_data=pd, cell_data=cd)
     tmp = path.with_name(path.name + ".tmp")
     meshio.write(tmp, mesh, file_format="vtu")
     os.replace(tmp, path)
@@ -59,8 +63,13 @@ class SeriesWriter:
     p, t : node coordinates (2, N) and triangles (3, T) of the mesh.
     """
 
-    def __init__(self, prefix: str | os.PathLike, p: np.ndarray, t: np.ndarray,
-                 entries: list[tuple[float, str]] | None = None):
+    def __init__(
+        self,
+        prefix: str | os.PathLike,
+        p: np.ndarray,
+        t: np.ndarray,
+        entries: list[tuple[float, str]] | None = None,
+    ):
         prefix = Path(prefix)
         if prefix.suffix == ".pvd":
             prefix = prefix.with_suffix("")
@@ -84,11 +93,16 @@ class SeriesWriter:
     def _write_pvd(self) -> None:
         rows = "\n".join(
             f'    <DataSet timestep="{t:.17g}" group="" part="0" file={quoteattr(f)}/>'
-            for t, f in self.entries)
-        atomic_write_text(self.pvd, (
-            '<?xml version="1.0"?>\n'
-            '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
-            "  <Collection>\n" + rows + "\n  </Collection>\n</VTKFile>\n"))
+            for t, f in self.entries
+        )
+        atomic_write_text(
+            self.pvd,
+            (
+                '<?xml version="1.0"?>\n'
+                '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
+                "  <Collection>\n" + rows + "\n  </Collection>\n</VTKFile>\n"
+            ),
+        )
 
 
 def read_pvd(path: str | os.PathLike) -> list[tuple[float, Path]]:
@@ -97,5 +111,4 @@ def read_pvd(path: str | os.PathLike) -> list[tuple[float, Path]]:
 
     path = Path(path)
     root = ET.parse(path).getroot()
-    return [(float(d.get("timestep")), path.parent / d.get("file"))
-            for d in root.iter("DataSet")]
+    return [(float(d.get("timestep")), path.parent / d.get("file")) for d in root.iter("DataSet")]

@@ -12,7 +12,6 @@ import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Union
 
 import numpy as np
 from skfem import MeshTri
@@ -22,7 +21,7 @@ from femsand.mesh.p1 import triangle_geometry
 
 #: What ``open=`` and ``wall=`` accept: ``"all"``, ``"rest"``, a boundary-group name or
 #: names, a predicate ``f(x, y) -> bool`` on facet midpoints, or facet indices.
-BoundarySpec = Union[str, Iterable[str], Callable, np.ndarray, None]
+BoundarySpec = str | Iterable[str] | Callable | np.ndarray | None
 
 _OPEN_KEY, _WALL_KEY = "femsand:open", "femsand:wall"
 
@@ -68,15 +67,18 @@ class Domain:
     def __init__(self, mesh: MeshTri, open: BoundarySpec = None, wall: BoundarySpec = None):
         if not isinstance(mesh, MeshTri) or type(mesh).__name__ != "MeshTri1":
             raise MeshError(
-                f"Domain needs a linear triangle mesh (skfem.MeshTri), got {type(mesh).__name__}")
+                f"Domain needs a linear triangle mesh (skfem.MeshTri), got {type(mesh).__name__}"
+            )
         _check_mesh(mesh)
         self.mesh: MeshTri = mesh
         groups = {k: np.asarray(v) for k, v in (mesh.boundaries or {}).items()}
         bfacets = mesh.boundary_facets()
         if open is None and wall is None:
             if "open" in groups or "wall" in groups:
-                open, wall = ("open" if "open" in groups else "rest"), (
-                    "wall" if "wall" in groups else "rest")
+                open, wall = (
+                    ("open" if "open" in groups else "rest"),
+                    ("wall" if "wall" in groups else "rest"),
+                )
             else:
                 open = "all"
         if open is None:
@@ -101,23 +103,27 @@ class Domain:
             x, y = self.facet_midpoints(both[:1])[:, 0]
             raise BoundaryError(
                 f"{both.size} boundary facet(s) are in both the open and the wall part "
-                f"(first at x={x:.6g}, y={y:.6g})")
+                f"(first at x={x:.6g}, y={y:.6g})"
+            )
         neither = np.setdiff1d(bfacets, np.union1d(open_f, wall_f))
         if neither.size:
             x, y = self.facet_midpoints(neither[:1])[:, 0]
             raise BoundaryError(
                 f"{neither.size} boundary facet(s) are in neither the open nor the wall part "
                 f"(first at x={x:.6g}, y={y:.6g}); give open= or wall= as 'rest' to "
-                "assign the remaining boundary")
+                "assign the remaining boundary"
+            )
         self.open_facets: np.ndarray = open_f.astype(np.int64)
         self.wall_facets: np.ndarray = wall_f.astype(np.int64)
         self.groups: dict[str, np.ndarray] = {
-            k: v for k, v in groups.items() if not k.startswith("femsand:")}
+            k: v for k, v in groups.items() if not k.startswith("femsand:")
+        }
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def from_file(cls, path: str | os.PathLike, open: BoundarySpec = "open",
-                  wall: BoundarySpec = "wall") -> "Domain":
+    def from_file(
+        cls, path: str | os.PathLike, open: BoundarySpec = "open", wall: BoundarySpec = "wall"
+    ) -> Domain:
         """Read a triangle mesh with named boundary groups (gmsh MSH 2.2 / 4.1, or any
         format meshio reads).
 
@@ -145,12 +151,14 @@ class Domain:
         if "triangle" not in kinds:
             raise MeshError(
                 f"{path} has no linear triangles (cell types found: {sorted(kinds)}); "
-                "femsand needs a 2D mesh of 3-node triangles")
+                "femsand needs a 2D mesh of 3-node triangles"
+            )
         bad = kinds - {"triangle", "line", "vertex"}
         if bad:
             raise MeshError(
                 f"{path} contains cells femsand cannot use: {sorted(bad)}; "
-                "only 3-node triangles (and boundary lines) are supported")
+                "only 3-node triangles (and boundary lines) are supported"
+            )
         try:
             mesh = from_meshio(m, force_meshio_type="triangle")
         except Exception as exc:
@@ -161,8 +169,14 @@ class Domain:
         return cls(mesh, open=open, wall=wall)
 
     @classmethod
-    def disk(cls, radius: float = 1.0, h: float = 0.05, center: tuple[float, float] = (0.0, 0.0),
-             open: BoundarySpec = None, wall: BoundarySpec = None) -> "Domain":
+    def disk(
+        cls,
+        radius: float = 1.0,
+        h: float = 0.05,
+        center: tuple[float, float] = (0.0, 0.0),
+        open: BoundarySpec = None,
+        wall: BoundarySpec = None,
+    ) -> Domain:
         """Unstructured mesh of a disk (generated with gmsh), whole boundary open unless
         ``open`` or ``wall`` says otherwise.
 
@@ -175,8 +189,14 @@ class Domain:
         return cls(disk_mesh(radius, h, center), open=open, wall=wall)
 
     @classmethod
-    def rectangle(cls, lower: tuple[float, float] = (0.0, 0.0), upper: tuple[float, float] = (1.0, 1.0),
-                  h: float = 0.05, open: BoundarySpec = None, wall: BoundarySpec = None) -> "Domain":
+    def rectangle(
+        cls,
+        lower: tuple[float, float] = (0.0, 0.0),
+        upper: tuple[float, float] = (1.0, 1.0),
+        h: float = 0.05,
+        open: BoundarySpec = None,
+        wall: BoundarySpec = None,
+    ) -> Domain:
         """Unstructured mesh of the rectangle ``lower``-``upper`` (generated with gmsh);
         whole boundary open unless ``open`` or ``wall`` says otherwise.
 
@@ -192,7 +212,7 @@ class Domain:
         return cls(rectangle_mesh((x0, y0), (x1, y1), h), open=open, wall=wall)
 
     # ------------------------------------------------------------------ derived data
-    def refined(self, times: int = 1) -> "Domain":
+    def refined(self, times: int = 1) -> Domain:
         """Uniformly refined copy (each triangle split in four); boundary parts are kept."""
         if int(times) != times or times < 0:
             raise ValueError(f"refined(times) needs a non-negative integer, got {times!r}")
@@ -238,10 +258,14 @@ class Domain:
 
     def parts(self) -> list[BoundaryPart]:
         """The open part, the wall part and every named group of the mesh."""
-        out = [BoundaryPart("open (Gamma1)", self.open_facets,
-                            float(self.facet_lengths(self.open_facets).sum())),
-               BoundaryPart("wall (Gamma2)", self.wall_facets,
-                            float(self.facet_lengths(self.wall_facets).sum()))]
+        out = [
+            BoundaryPart(
+                "open (Gamma1)", self.open_facets, float(self.facet_lengths(self.open_facets).sum())
+            ),
+            BoundaryPart(
+                "wall (Gamma2)", self.wall_facets, float(self.facet_lengths(self.wall_facets).sum())
+            ),
+        ]
         for name, f in sorted(self.groups.items()):
             out.append(BoundaryPart(name, f, float(self.facet_lengths(f).sum())))
         return out
@@ -266,20 +290,30 @@ class Domain:
 
     def summary(self) -> str:
         """Human-readable description (what ``femsand info`` prints)."""
-        lines = [f"nodes: {self.nnodes}", f"triangles: {self.ntriangles}",
-                 f"area: {self.area:.6g}", f"mean edge length: {self.mesh_size:.4g}",
-                 f"smallest angle: {self.smallest_angle():.2f} deg", "boundary parts:"]
+        lines = [
+            f"nodes: {self.nnodes}",
+            f"triangles: {self.ntriangles}",
+            f"area: {self.area:.6g}",
+            f"mean edge length: {self.mesh_size:.4g}",
+            f"smallest angle: {self.smallest_angle():.2f} deg",
+            "boundary parts:",
+        ]
         for part in self.parts():
-            lines.append(f"  {part.name:<16s} {part.facets.size:7d} facets   length {part.length:.6g}")
+            lines.append(
+                f"  {part.name:<16s} {part.facets.size:7d} facets   length {part.length:.6g}"
+            )
         return "\n".join(lines)
 
     def __repr__(self) -> str:
-        return (f"Domain({self.nnodes} nodes, {self.ntriangles} triangles, "
-                f"{self.open_facets.size} open / {self.wall_facets.size} wall facets)")
+        return (
+            f"Domain({self.nnodes} nodes, {self.ntriangles} triangles, "
+            f"{self.open_facets.size} open / {self.wall_facets.size} wall facets)"
+        )
 
     # ------------------------------------------------------------------ helpers
-    def _resolve(self, spec: BoundarySpec, what: str, groups: dict, bfacets: np.ndarray,
-                 is_bnd: np.ndarray) -> np.ndarray:
+    def _resolve(
+        self, spec: BoundarySpec, what: str, groups: dict, bfacets: np.ndarray, is_bnd: np.ndarray
+    ) -> np.ndarray:
         if isinstance(spec, str):
             if spec == "all":
                 return bfacets.copy()
@@ -290,7 +324,8 @@ class Domain:
             if mask.shape != bfacets.shape:
                 raise BoundaryError(
                     f"the {what} predicate must return one boolean per facet midpoint "
-                    f"(shape {bfacets.shape}), got shape {mask.shape}")
+                    f"(shape {bfacets.shape}), got shape {mask.shape}"
+                )
             return bfacets[mask.astype(bool)]
         spec = list(spec) if not isinstance(spec, np.ndarray) else spec
         if len(spec) and all(isinstance(s, str) for s in spec):
@@ -300,7 +335,8 @@ class Domain:
                 raise BoundaryError(
                     f"unknown boundary group(s) {missing} for the {what} part; the mesh has "
                     f"{have if have else 'no named boundary groups'}"
-                    + ("" if have else " (gmsh physical groups must be named to be read)"))
+                    + ("" if have else " (gmsh physical groups must be named to be read)")
+                )
             return np.unique(np.concatenate([np.asarray(groups[s]) for s in spec]))
         idx = np.asarray(spec)
         if idx.size == 0:
@@ -308,7 +344,8 @@ class Domain:
         if idx.dtype.kind not in "iu":
             raise BoundaryError(
                 f"{what}= must be 'all', 'rest', group name(s), a predicate f(x, y) or an "
-                f"integer array of facet indices; got an array of dtype {idx.dtype}")
+                f"integer array of facet indices; got an array of dtype {idx.dtype}"
+            )
         if idx.min() < 0 or idx.max() >= is_bnd.size or not is_bnd[idx].all():
             raise BoundaryError(f"{what}= lists facet indices that are not boundary facets")
         return np.unique(idx)
@@ -332,17 +369,23 @@ def _check_mesh(mesh: MeshTri) -> None:
     if t.shape[0] != 3 or t.shape[1] == 0:
         raise MeshError(f"mesh needs 3-node triangles, got connectivity of shape {t.shape}")
     if t.min() < 0 or t.max() >= p.shape[1]:
-        raise MeshError(f"triangle connectivity refers to node {int(t.max())} but the mesh "
-                        f"has {p.shape[1]} nodes")
+        raise MeshError(
+            f"triangle connectivity refers to node {int(t.max())} but the mesh "
+            f"has {p.shape[1]} nodes"
+        )
     unused = p.shape[1] - np.unique(t).size
     if unused:
-        raise MeshError(f"{unused} node(s) belong to no triangle; remove them "
-                        "(skfem: mesh.remove_unused_nodes())")
+        raise MeshError(
+            f"{unused} node(s) belong to no triangle; remove them "
+            "(skfem: mesh.remove_unused_nodes())"
+        )
     edges = np.sort(np.hstack((t[[0, 1]], t[[1, 2]], t[[2, 0]])), axis=0)
     _, count = np.unique(edges, axis=1, return_counts=True)
     if (count > 2).any():
-        raise MeshError(f"{int((count > 2).sum())} edge(s) are shared by more than two "
-                        "triangles (non-manifold mesh)")
+        raise MeshError(
+            f"{int((count > 2).sum())} edge(s) are shared by more than two "
+            "triangles (non-manifold mesh)"
+        )
     signed, _ = triangle_geometry(p, t)
     scale = max(np.ptp(p[0]), np.ptp(p[1])) ** 2
     bad = np.abs(signed) <= 1e-14 * scale

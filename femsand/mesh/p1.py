@@ -79,8 +79,9 @@ class P1Space:
 
     def node_volumes(self) -> np.ndarray:
         """Lumped mass: ``int phi_i dx`` for every node ``i``."""
-        return np.bincount(self.mesh.t.ravel(), weights=np.tile(self.area / 3.0, 3),
-                           minlength=self.nnodes)
+        return np.bincount(
+            self.mesh.t.ravel(), weights=np.tile(self.area / 3.0, 3), minlength=self.nnodes
+        )
 
 
 def triangle_geometry(p: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -140,7 +141,7 @@ def locate_points(mesh: MeshTri, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray
     xy = np.atleast_2d(np.asarray(xy, dtype=float))
     p, t = mesh.p, mesh.t
     tree = getattr(mesh, "_femsand_centroid_tree", None)
-    if tree is None:            # built once per mesh: moving sources locate every step
+    if tree is None:  # built once per mesh: moving sources locate every step
         tree = cKDTree(p[:, t].mean(axis=1).T)
         object.__setattr__(mesh, "_femsand_centroid_tree", tree)
     ntri = t.shape[1]
@@ -161,7 +162,7 @@ def locate_points(mesh: MeshTri, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray
     nnear = min(12, ntri)
     _, cand = tree.query(xy, k=nnear)
     cand = cand.reshape(len(xy), nnear)
-    lam = barycentric(cand.T, xy[None, :, :])            # (nnear, P, 3)
+    lam = barycentric(cand.T, xy[None, :, :])  # (nnear, P, 3)
     inside = (lam >= -tol).all(axis=-1)
     found = inside.any(axis=0)
     first = inside.argmax(axis=0)

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from skfem import MeshTri
+
+if TYPE_CHECKING:  # femsand.mesh.domain imports this module
+    from femsand.mesh.domain import Domain
 
 
 def _generate(build, h: float | None) -> MeshTri:
@@ -39,7 +44,9 @@ def _generate(build, h: float | None) -> MeshTri:
             segs = []
             for c in tags_:
                 ets, _, ens = gmsh.model.mesh.getElements(1, c)
-                segs += [index[n.astype(np.int64)].reshape(-1, 2) for et, n in zip(ets, ens) if et == 1]
+                segs += [
+                    index[n.astype(np.int64)].reshape(-1, 2) for et, n in zip(ets, ens) if et == 1
+                ]
             lines[name] = np.vstack(segs)
     finally:
         gmsh.model.remove()
@@ -70,10 +77,12 @@ def _facets_of_lines(mesh: MeshTri, lines: dict) -> dict:
 
 def disk_mesh(radius: float, h: float, center=(0.0, 0.0)) -> MeshTri:
     """Unstructured triangle mesh of a disk, boundary group ``"circle"``."""
+
     def build(gmsh):
         gmsh.model.occ.addDisk(center[0], center[1], 0.0, radius, radius)
         gmsh.model.occ.synchronize()
         return {"circle": [c for _, c in gmsh.model.getEntities(1)]}
+
     return _generate(build, h)
 
 
@@ -83,20 +92,31 @@ def rectangle_mesh(lower, upper, h: float) -> MeshTri:
 
     def build(gmsh):
         occ = gmsh.model.occ
-        p = [occ.addPoint(x0, y0, 0), occ.addPoint(x1, y0, 0),
-             occ.addPoint(x1, y1, 0), occ.addPoint(x0, y1, 0)]
-        c = [occ.addLine(p[0], p[1]), occ.addLine(p[1], p[2]),
-             occ.addLine(p[2], p[3]), occ.addLine(p[3], p[0])]
+        p = [
+            occ.addPoint(x0, y0, 0),
+            occ.addPoint(x1, y0, 0),
+            occ.addPoint(x1, y1, 0),
+            occ.addPoint(x0, y1, 0),
+        ]
+        c = [
+            occ.addLine(p[0], p[1]),
+            occ.addLine(p[1], p[2]),
+            occ.addLine(p[2], p[3]),
+            occ.addLine(p[3], p[0]),
+        ]
         occ.addPlaneSurface([occ.addCurveLoop(c)])
         return {"bottom": [c[0]], "right": [c[1]], "top": [c[2]], "left": [c[3]]}
+
     return _generate(build, h)
 
 
-def quarter_disk_mesh(radius: float, h: float, h_center: float, r_center: float,
-                      r_pile: float, h_outer: float) -> MeshTri:
+def quarter_disk_mesh(
+    radius: float, h: float, h_center: float, r_center: float, r_pile: float, h_outer: float
+) -> MeshTri:
     """Graded mesh of the quarter disc ``x, y >= 0, r <= radius``: groups ``"open"``
     (the arc) and ``"wall"`` (the two straight edges); sizes as in
     :func:`quarter_disk`."""
+
     def build(gmsh):
         occ = gmsh.model.occ
         o, a, b = occ.addPoint(0, 0, 0), occ.addPoint(radius, 0, 0), occ.addPoint(0, radius, 0)
@@ -121,20 +141,29 @@ def quarter_disk_mesh(radius: float, h: float, h_center: float, r_center: float,
         both = fld.add("Min")
         fld.setNumbers(both, "FieldsList", [inner, outer] if h_outer >= h else [inner])
         fld.setAsBackgroundMesh(both)
-        for opt in ("Mesh.MeshSizeFromPoints", "Mesh.MeshSizeFromCurvature",
-                    "Mesh.MeshSizeExtendFromBoundary"):
+        for opt in (
+            "Mesh.MeshSizeFromPoints",
+            "Mesh.MeshSizeFromCurvature",
+            "Mesh.MeshSizeExtendFromBoundary",
+        ):
             gmsh.option.setNumber(opt, 0)
         return {"open": [arc], "wall": [bottom, left]}
 
     mesh = _generate(build, None)
     p = mesh.p.copy()
-    p[np.abs(p) < 1e-14 * radius] = 0.0           # exact symmetry planes
+    p[np.abs(p) < 1e-14 * radius] = 0.0  # exact symmetry planes
     return MeshTri(p, mesh.t, _boundaries=dict(mesh.boundaries))
 
 
-def quarter_disk(radius: float = 1.5, h: float = 0.03, *, h_center: float | None = None,
-                 r_center: float = 0.1, r_pile: float | None = None,
-                 h_outer: float | None = None) -> "Domain":
+def quarter_disk(
+    radius: float = 1.5,
+    h: float = 0.03,
+    *,
+    h_center: float | None = None,
+    r_center: float = 0.1,
+    r_pile: float | None = None,
+    h_outer: float | None = None,
+) -> Domain:
     r"""Graded unstructured mesh of the quarter disc :math:`x, y \ge 0, r \le R` (gmsh).
 
     The straight edges ``x = 0`` and ``y = 0`` are walls (boundary group ``"wall"``), the

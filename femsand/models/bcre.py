@@ -87,8 +87,8 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import scipy.sparse.linalg as spla
@@ -179,12 +179,26 @@ class BCREModel:
         infinite values, a support steeper than ``k`` or an invalid source.
     """
 
-    def __init__(self, domain: Domain, k=1.0, nu: float = 0.01, lam: float = 0.001,
-                 eps_h: float = 0.0, eps_m: float = 0.0, support=0.0,
-                 source: SourceLike = None, *, rtol: float = 2e-3, atol: float = 1e-6,
-                 dt0: float | None = None, dt_max: float | None = None,
-                 newton_tol: float = 1e-9, max_newton: int = 15,
-                 streamline_diffusion: float = 0.5, reg: float = 1e-2):
+    def __init__(
+        self,
+        domain: Domain,
+        k=1.0,
+        nu: float = 0.01,
+        lam: float = 0.001,
+        eps_h: float = 0.0,
+        eps_m: float = 0.0,
+        support=0.0,
+        source: SourceLike = None,
+        *,
+        rtol: float = 2e-3,
+        atol: float = 1e-6,
+        dt0: float | None = None,
+        dt_max: float | None = None,
+        newton_tol: float = 1e-9,
+        max_newton: int = 15,
+        streamline_diffusion: float = 0.5,
+        reg: float = 1e-2,
+    ):
         if not isinstance(domain, Domain):
             raise InputError(f"domain must be a femsand.Domain, got {type(domain).__name__}")
         self.nu = real_parameter(nu, "nu", positive=True)
@@ -216,8 +230,10 @@ class BCREModel:
         self.configure(self.initial_configuration)
 
     def __repr__(self) -> str:
-        return (f"BCREModel(nu={self.nu}, lam={self.lam}, eps_h={self.eps_h}, "
-                f"eps_m={self.eps_m}, {self.domain!r}, source={self.source!r})")
+        return (
+            f"BCREModel(nu={self.nu}, lam={self.lam}, eps_h={self.eps_h}, "
+            f"eps_m={self.eps_m}, {self.domain!r}, source={self.source!r})"
+        )
 
     # ------------------------------------------------------------------ configuration
     name = "bcre"
@@ -236,9 +252,18 @@ class BCREModel:
         self.configuration = cfg
         self.domain, self.k, self.source = cfg.domain, cfg.k, cfg.source
         if self.disc is None or old.domain is not cfg.domain or old.k is not cfg.k:
-            self.disc = BCREDiscretisation(self.space, cfg.domain, cfg.k, self.h0, self.nu,
-                                           self.lam, self.eps_h, self.eps_m, self.sd,
-                                           self.reg)
+            self.disc = BCREDiscretisation(
+                self.space,
+                cfg.domain,
+                cfg.k,
+                self.h0,
+                self.nu,
+                self.lam,
+                self.eps_h,
+                self.eps_m,
+                self.sd,
+                self.reg,
+            )
             self._boundary_tags = cfg.domain.boundary_tags()
             self._lu, self._lu_dt, self._lu_at = None, 1.0, None
         self._load_cache: np.ndarray | None = None
@@ -252,8 +277,9 @@ class BCREModel:
         return self.source.load(self.space, t)
 
     # ------------------------------------------------------------------ one step
-    def step(self, h: np.ndarray, m: np.ndarray, t: float, dt: float,
-             estimate: bool = True) -> StepOutcome:
+    def step(
+        self, h: np.ndarray, m: np.ndarray, t: float, dt: float, estimate: bool = True
+    ) -> StepOutcome:
         r"""One backward-Euler step from ``(h, m)`` at ``t`` to ``t + dt`` by Newton's method.
 
         The Newton matrix (the exact Jacobian, assembled and LU-factorised) is reused
@@ -273,13 +299,15 @@ class BCREModel:
         N = D.N
         F = self.load(t + dt)
         x = np.concatenate((h, m))
-        lu = self._lu if (self.reuse and self._lu is not None
-                          and abs(dt / self._lu_dt - 1.0) <= 0.25) else None
+        lu = (
+            self._lu
+            if (self.reuse and self._lu is not None and abs(dt / self._lu_dt - 1.0) <= 0.25)
+            else None
+        )
         fresh = False
         ev = D.evaluate(x[:N], x[N:], jacobian=lu is None)
         R, Rh_raw = D.residual(x[:N], x[N:], h, m, dt, F, ev)
-        out = StepOutcome(state={"h": h, "m": m}, converged=False,
-                          residual=float(np.abs(R).max()))
+        out = StepOutcome(state={"h": h, "m": m}, converged=False, residual=float(np.abs(R).max()))
         eta_prev = None
         for _ in range(self.max_newton):
             if lu is None:
@@ -293,7 +321,7 @@ class BCREModel:
                     self._lu = None
                     return out
                 self._lu, self._lu_dt, fresh = lu, dt, True
-                self._lu_at = x.copy()          # where it was built: a checkpoint rebuilds it
+                self._lu_at = x.copy()  # where it was built: a checkpoint rebuilds it
                 out.factorizations += 1
                 eta_prev = None
             dx = lu.solve(-R)
@@ -304,7 +332,7 @@ class BCREModel:
                 return out
             x_prev, R_prev = x, R
             rn_prev = float(np.linalg.norm(R))
-            for _ls in range(6):                # backtracking on ||R|| (fresh matrix only)
+            for _ls in range(6):  # backtracking on ||R|| (fresh matrix only)
                 x = x_prev + dx
                 ev = D.evaluate(x[:N], x[N:], jacobian=False)
                 R, Rh_raw = D.residual(x[:N], x[N:], h, m, dt, F, ev)
@@ -318,18 +346,19 @@ class BCREModel:
             eta = max(float(np.abs(dx[:N]).max()) / scale_h, float(np.abs(dx[N:]).max()) / scale_m)
             theta = eta / eta_prev if eta_prev else 0.0
             eta_prev = eta
-            if eta <= self.newton_tol or (0 < theta < 1 and theta / (1 - theta) * eta
-                                          <= self.newton_tol):
+            if eta <= self.newton_tol or (
+                0 < theta < 1 and theta / (1 - theta) * eta <= self.newton_tol
+            ):
                 out.converged = bool(np.isfinite(x).all())
                 break
             if not fresh and theta >= 1.0:
-                x, R, lu = x_prev, R_prev, None     # a stale matrix diverges: rebuild it
+                x, R, lu = x_prev, R_prev, None  # a stale matrix diverges: rebuild it
                 continue
             if eta > 1e6:
-                self._lu = None             # diverging: give up, the step is retried
+                self._lu = None  # diverging: give up, the step is retried
                 return out
             if theta > self.theta_max or not self.reuse:
-                lu = None                   # slow: rebuild the matrix at this iterate
+                lu = None  # slow: rebuild the matrix at this iterate
         else:
             return out
         h1, m1 = x[:N].copy(), x[N:].copy()
@@ -349,8 +378,9 @@ class BCREModel:
             eh = e[:N]
             V = D.V
             th = h1 - self.h0
-            tol = (self.rtol * math.sqrt(float(V @ (th * th)))
-                   + self.atol * math.sqrt(float(V.sum())))
+            tol = self.rtol * math.sqrt(float(V @ (th * th))) + self.atol * math.sqrt(
+                float(V.sum())
+            )
             out.error = math.sqrt(float(V @ (eh * eh))) / tol
         return out
 
@@ -361,17 +391,20 @@ class BCREModel:
     def initial_state(self) -> dict:
         return {"h": self.h0.copy(), "m": np.zeros(self.disc.N)}
 
-    def advance(self, state: dict, t: float, dt: float, estimate: bool = True
-                ) -> StepOutcome:
+    def advance(self, state: dict, t: float, dt: float, estimate: bool = True) -> StepOutcome:
         """One step for the run engine."""
         return self.step(state["h"], state["m"], t, dt, estimate=estimate)
 
     def record(self, state: dict) -> dict:
         h, m, S = state["h"], state["m"], self.space
         vol, mvol = diagnostics.volume(S, h - self.h0), S.integrate(m)
-        return {"volume": vol, "stored_volume": vol + self.lam * mvol, "rolling_volume": mvol,
-                "max_slope_ratio": diagnostics.max_slope_ratio(S, h, self.k),
-                "min_m": float(m.min())}
+        return {
+            "volume": vol,
+            "stored_volume": vol + self.lam * mvol,
+            "rolling_volume": mvol,
+            "max_slope_ratio": diagnostics.max_slope_ratio(S, h, self.k),
+            "min_m": float(m.min()),
+        }
 
     def callback_args(self, state: dict) -> tuple:
         return state["h"], state["m"]
@@ -390,19 +423,36 @@ class BCREModel:
         if "lu_at" in memory:
             x, dt = memory["lu_at"], float(memory["lu_dt"])
             D = self.disc
-            ev = D.evaluate(x[:D.N], x[D.N:], jacobian=True)
+            ev = D.evaluate(x[: D.N], x[D.N :], jacobian=True)
             self._lu = spla.splu(D.jacobian(dt, ev).tocsc(), permc_spec="COLAMD")
             self._lu_dt, self._lu_at = dt, x
 
     def make_result(self, *, state, rolling_volume, min_m, **run) -> BCREResult:
-        return BCREResult(h=state["h"], m=state["m"], h0=self.h0.copy(),
-                          rolling_volume=rolling_volume, lam=self.lam, min_m=min_m,
-                          domain=self.initial_configuration.domain, **run)
+        return BCREResult(
+            h=state["h"],
+            m=state["m"],
+            h0=self.h0.copy(),
+            rolling_volume=rolling_volume,
+            lam=self.lam,
+            min_m=min_m,
+            domain=self.initial_configuration.domain,
+            **run,
+        )
 
-    def run(self, t_end: float, dt: float | None = None, output: str | None = None, *,
-            progress: bool = False, callback: Callable | None = None,
-            events: list[Event] | None = None, save_at=(), checkpoint: str | None = None,
-            checkpoint_every: int = 10, resume: str | None = None) -> BCREResult:
+    def run(
+        self,
+        t_end: float,
+        dt: float | None = None,
+        output: str | None = None,
+        *,
+        progress: bool = False,
+        callback: Callable | None = None,
+        events: list[Event] | None = None,
+        save_at=(),
+        checkpoint: str | None = None,
+        checkpoint_every: int = 10,
+        resume: str | None = None,
+    ) -> BCREResult:
         """Integrate from ``t = 0`` (``h = h0``, ``m = 0``) to ``t_end``.
 
         Parameters
@@ -444,10 +494,21 @@ class BCREModel:
             If Newton's method fails even with a step ``1e-10 t_end`` (the message names
             the time, the step and the residual).
         """
-        return run_model(self, t_end, dt, output=output, progress=progress,
-                         callback=callback, events=events, save_at=save_at,
-                         checkpoint=checkpoint, checkpoint_every=checkpoint_every,
-                         resume=resume, dt0=self.dt0, dt_max=self.dt_max)
+        return run_model(
+            self,
+            t_end,
+            dt,
+            output=output,
+            progress=progress,
+            callback=callback,
+            events=events,
+            save_at=save_at,
+            checkpoint=checkpoint,
+            checkpoint_every=checkpoint_every,
+            resume=resume,
+            dt0=self.dt0,
+            dt_max=self.dt_max,
+        )
 
     def fields(self, state: dict, outcome: StepOutcome | None = None) -> tuple[dict, dict]:
         """Point and cell data written to VTK for the state ``(h, m)``."""
@@ -456,8 +517,18 @@ class BCREModel:
         ev = ev if ev is not None else self.disc.evaluate(h, m, jacobian=False)
         g = ev["g"]
         mT = m[self.domain.mesh.t].mean(axis=0)
-        point = {"h": h, "thickness": h - self.h0, "m": m, "support": self.h0,
-                 "exchange": m * ev["Psi"] / self.nu, "boundary": self._boundary_tags}
-        cell = {"slope": np.hypot(g[:, 0], g[:, 1]), "psi": ev["psi"],
-                "flux": -mT[:, None] * g, "k": self.k}
+        point = {
+            "h": h,
+            "thickness": h - self.h0,
+            "m": m,
+            "support": self.h0,
+            "exchange": m * ev["Psi"] / self.nu,
+            "boundary": self._boundary_tags,
+        }
+        cell = {
+            "slope": np.hypot(g[:, 0], g[:, 1]),
+            "psi": ev["psi"],
+            "flux": -mT[:, None] * g,
+            "k": self.k,
+        }
         return point, cell

@@ -32,27 +32,39 @@ class BCREDiscretisation:
     scattered with one ``bincount``).
     """
 
-    def __init__(self, space: P1Space, domain: Domain, k: np.ndarray, h0: np.ndarray,
-                 nu: float, lam: float, eps_h: float, eps_m: float, sd: float, reg: float,
-                 c0: float = 0.1, sharpness: float = 1000.0):
+    def __init__(
+        self,
+        space: P1Space,
+        domain: Domain,
+        k: np.ndarray,
+        h0: np.ndarray,
+        nu: float,
+        lam: float,
+        eps_h: float,
+        eps_m: float,
+        sd: float,
+        reg: float,
+        c0: float = 0.1,
+        sharpness: float = 1000.0,
+    ):
         mesh = domain.mesh
         self.space = space
         self.N = N = mesh.p.shape[1]
-        self.t = mesh.t.T.copy()                          # (T, 3)
+        self.t = mesh.t.T.copy()  # (T, 3)
         self.area = A = space.area
-        self.dphi = space.dphi                            # (T, 3, 2)
-        self.G = np.einsum("tid,tjd->tij", self.dphi, self.dphi)   # grad phi_i . grad phi_j
+        self.dphi = space.dphi  # (T, 3, 2)
+        self.G = np.einsum("tid,tjd->tij", self.dphi, self.dphi)  # grad phi_i . grad phi_j
         self.V = space.node_volumes()
-        self.k2 = k ** 2
+        self.k2 = k**2
         self.h0 = h0
         self.nu, self.lam, self.eps_h, self.eps_m, self.sd = nu, lam, eps_h, eps_m, sd
         # smoothing scale of |s| in the streamline diffusion
         self.a = reg * k / np.sqrt(4.0 * A / math.sqrt(3.0))
-        self.dphi_norm = np.linalg.norm(self.dphi, axis=2)           # (T, 3)
+        self.dphi_norm = np.linalg.norm(self.dphi, axis=2)  # (T, 3)
         self.g_eps2 = (1e-6 * k) ** 2
         self.c0 = c0
         self.sharpness = sharpness
-        self.omega = A[:, None] / (3.0 * self.V[self.t])              # area weights
+        self.omega = A[:, None] / (3.0 * self.V[self.t])  # area weights
         self.K = space.K
         self.fixed = domain.open_nodes
         self.is_fixed = np.zeros(N, dtype=bool)
@@ -65,7 +77,7 @@ class BCREDiscretisation:
         mesh = domain.mesh
         f = domain.open_facets
         tri = mesh.f2t[0, f]
-        nodes = mesh.facets[:, f].T                       # (E, 2)
+        nodes = mesh.facets[:, f].T  # (E, 2)
         p = mesh.p
         d = p[:, nodes[:, 1]] - p[:, nodes[:, 0]]
         length = np.hypot(d[0], d[1])
@@ -77,15 +89,15 @@ class BCREDiscretisation:
         self.bf_tri, self.bf_nodes, self.bf_half = tri, nodes, 0.5 * length
         # d(g_T . n)/dh_l for the vertices l of T: dphi_l . n   (E, 3)
         self.bf_dn = np.einsum("eld,de->el", self.dphi[tri], n)
-        self.bf_n = n.T                                   # (E, 2)
+        self.bf_n = n.T  # (E, 2)
 
     # -- sparsity pattern ---------------------------------------------------------
     def _pattern_setup(self) -> None:
         N, t = self.N, self.t
-        ri = np.repeat(t, 3, axis=1).ravel()             # (T*9,) row node of (i, l)
-        ci = np.tile(t, (1, 3)).ravel()                  # column node
+        ri = np.repeat(t, 3, axis=1).ravel()  # (T*9,) row node of (i, l)
+        ci = np.tile(t, (1, 3)).ravel()  # column node
         E = self.bf_nodes.shape[0]
-        b_rows = np.repeat(self.bf_nodes, 3, axis=1).ravel()          # (E*2*3,)
+        b_rows = np.repeat(self.bf_nodes, 3, axis=1).ravel()  # (E*2*3,)
         b_cols = np.tile(self.t[self.bf_tri], (1, 2)).ravel()
         diag = np.arange(2 * N)
         rows = np.concatenate([ri, N + ri, N + ri, diag, np.arange(N), N + b_rows])
@@ -114,8 +126,8 @@ class BCREDiscretisation:
         ``0`` if it is at the bottom (raising it would flatten ``T``).
         """
         dphi = self.dphi
-        g = np.einsum("tid,ti->td", dphi, h[self.t])     # (T, 2)
-        s = np.einsum("tid,td->ti", dphi, g)              # (T, 3)
+        g = np.einsum("tid,ti->td", dphi, h[self.t])  # (T, 2)
+        s = np.einsum("tid,td->ti", dphi, g)  # (T, 3)
         g2 = (g * g).sum(axis=1)
         psi = 1.0 - g2 / self.k2
         gn = np.sqrt(g2 + self.g_eps2)
@@ -124,11 +136,14 @@ class BCREDiscretisation:
         chi = x * x * (3.0 - 2.0 * x)
         dchi_dx = 6.0 * x * (1.0 - x) / self.c0
         # d cos_i / d h_l = G_il / (|g| |dphi_i|) - s_i s_l / (|g|^3 |dphi_i|)
-        dcos = (self.G - (s / gn[:, None] ** 2)[:, :, None] * s[:, None, :]) \
-            / (gn[:, None] * self.dphi_norm)[:, :, None]
+        dcos = (self.G - (s / gn[:, None] ** 2)[:, :, None] * s[:, None, :]) / (
+            gn[:, None] * self.dphi_norm
+        )[:, :, None]
         q = chi * (g2 / self.k2)[:, None]
-        dq = (dchi_dx[:, :, None] * dcos * (g2 / self.k2)[:, None, None]
-              + chi[:, :, None] * (2.0 * s / self.k2[:, None])[:, None, :])
+        dq = (
+            dchi_dx[:, :, None] * dcos * (g2 / self.k2)[:, None, None]
+            + chi[:, :, None] * (2.0 * s / self.k2[:, None])[:, None, :]
+        )
         return dict(g=g, s=s, psi=psi, q=q, dq=dq)
 
     def upwind_psi(self, loc: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -141,7 +156,7 @@ class BCREDiscretisation:
         plus :math:`\log(1/\omega)/p`.
         """
         t, p = self.t, self.sharpness
-        pv = 1.0 - loc["q"]                               # (T, 3)
+        pv = 1.0 - loc["q"]  # (T, 3)
         mu = np.full(self.N, np.inf)
         np.minimum.at(mu, t.ravel(), pv.ravel())
         e = self.omega * np.exp(-p * (pv - mu[t]))
@@ -160,10 +175,10 @@ class BCREDiscretisation:
         """
         A, G = self.area, self.G
         As3 = A[:, None] * s / 3.0
-        L0 = np.repeat(As3[:, :, None], 3, axis=2)                        # C_ij = A s_i / 3
+        L0 = np.repeat(As3[:, :, None], 3, axis=2)  # C_ij = A s_i / 3
         if self.sd > 0:
             abs_s = np.sqrt(s * s + (self.a * self.a)[:, None])
-            sig = abs_s.sum(axis=1)                                       # 1 / delta_T
+            sig = abs_s.sum(axis=1)  # 1 / delta_T
             c = self.sd * A / sig
             L0 += c[:, None, None] * s[:, :, None] * s[:, None, :]
         if self.eps_m > 0:
@@ -182,19 +197,25 @@ class BCREDiscretisation:
             return L, None
         # derivative of (L m)_i with respect to h_l
         A3 = (A / 3.0)[:, None, None]
-        dLm = A3 * G * m.sum(axis=1)[:, None, None]                       # C part
+        dLm = A3 * G * m.sum(axis=1)[:, None, None]  # C part
         if self.sd > 0:
             sm = (s * m).sum(axis=1)
             Gm = np.einsum("tjl,tj->tl", G, m)
-            dsig = np.einsum("tk,tkl->tl", s / abs_s, G) / sig[:, None]   # d log sig / d h_l
-            dLm += c[:, None, None] * (G * sm[:, None, None] + s[:, :, None] * Gm[:, None, :]
-                                       - (s * sm[:, None])[:, :, None] * dsig[:, None, :])
+            dsig = np.einsum("tk,tkl->tl", s / abs_s, G) / sig[:, None]  # d log sig / d h_l
+            dLm += c[:, None, None] * (
+                G * sm[:, None, None]
+                + s[:, :, None] * Gm[:, None, :]
+                - (s * sm[:, None])[:, :, None] * dsig[:, None, :]
+            )
 
-        def dL0(i, j):          # d L0_ij / d h_l, shape (T, 3)
+        def dL0(i, j):  # d L0_ij / d h_l, shape (T, 3)
             out = A3[:, 0] * G[:, i, :]
             if self.sd > 0:
-                out = out + c[:, None] * (G[:, i, :] * s[:, j, None] + s[:, i, None] * G[:, j, :]
-                                          - (s[:, i] * s[:, j])[:, None] * dsig)
+                out = out + c[:, None] * (
+                    G[:, i, :] * s[:, j, None]
+                    + s[:, i, None] * G[:, j, :]
+                    - (s[:, i] * s[:, j])[:, None] * dsig
+                )
             return out
 
         for (i, j), d in zip(pairs, dlist):
@@ -221,29 +242,33 @@ class BCREDiscretisation:
         L, dLm = self.transport(loc["s"], mT if jacobian else None)
         Lm = np.bincount(t.ravel(), weights=np.einsum("tij,tj->ti", L, mT).ravel(), minlength=N)
         # outflow through the open boundary (lumped on the facet)
-        gn = -(loc["g"][self.bf_tri] * self.bf_n).sum(axis=1)          # b . n
+        gn = -(loc["g"][self.bf_tri] * self.bf_n).sum(axis=1)  # b . n
         out = np.maximum(gn, 0.0)
-        bw = self.bf_half * out                                          # (E,)
-        B = np.bincount(self.bf_nodes.ravel(), weights=(bw[:, None] * m[self.bf_nodes]).ravel(),
-                        minlength=N)
+        bw = self.bf_half * out  # (E,)
+        B = np.bincount(
+            self.bf_nodes.ravel(), weights=(bw[:, None] * m[self.bf_nodes]).ravel(), minlength=N
+        )
         res = dict(E=E, Psi=Psi, Lm=Lm, B=B, g=loc["g"], psi=psi)
         if not jacobian:
             return res
         # dE_i/dh_l = (V m / nu)_i * sum_T sigma_Ti * (-dq_Til)
-        coef = (self.V * m / self.nu)[t]                                 # (T, 3)
-        res["dE_dh"] = -(coef * sigma)[:, :, None] * loc["dq"]           # (T, i, l)
-        res["dE_dm"] = self.V * Psi / self.nu                            # diagonal
+        coef = (self.V * m / self.nu)[t]  # (T, 3)
+        res["dE_dh"] = -(coef * sigma)[:, :, None] * loc["dq"]  # (T, i, l)
+        res["dE_dm"] = self.V * Psi / self.nu  # diagonal
         res["L"] = L
-        res["dLm_dh"] = dLm                                              # (T, i, l)
-        res["B_diag"] = np.bincount(self.bf_nodes.ravel(), weights=np.repeat(bw, 2),
-                                    minlength=N)
+        res["dLm_dh"] = dLm  # (T, i, l)
+        res["B_diag"] = np.bincount(self.bf_nodes.ravel(), weights=np.repeat(bw, 2), minlength=N)
         # dB_a/dh_l = half * 1[gn > 0] * m_a * (-dphi_l . n)
-        res["dB_dh"] = (self.bf_half * (gn > 0))[:, None, None] * m[self.bf_nodes][:, :, None] \
-            * (-self.bf_dn)[:, None, :]                                   # (E, 2, 3)
+        res["dB_dh"] = (
+            (self.bf_half * (gn > 0))[:, None, None]
+            * m[self.bf_nodes][:, :, None]
+            * (-self.bf_dn)[:, None, :]
+        )  # (E, 2, 3)
         return res
 
-    def rhs(self, h: np.ndarray, m: np.ndarray, F: np.ndarray, ev: dict | None = None
-            ) -> tuple[np.ndarray, np.ndarray]:
+    def rhs(
+        self, h: np.ndarray, m: np.ndarray, F: np.ndarray, ev: dict | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Right-hand sides of ``V dh/dt = F_h`` and ``lam V dm/dt = F_m`` (all nodes)."""
         ev = ev if ev is not None else self.evaluate(h, m, jacobian=False)
         Fh = ev["E"] - (self.eps_h * (self.K @ h) if self.eps_h > 0 else 0.0)
@@ -273,6 +298,6 @@ class BCREDiscretisation:
         bnd = (dt * ev["dB_dh"]).ravel()
         vals = np.concatenate((hh, mh, mm, diag, hm, bnd))
         vals = vals * self._keep
-        vals[self._sizes[3]:self._sizes[3] + N] = np.where(self.is_fixed, 1.0, self.V)
+        vals[self._sizes[3] : self._sizes[3] + N] = np.where(self.is_fixed, 1.0, self.V)
         data = np.bincount(self._map, weights=vals, minlength=self._nnz)
         return sp.csr_matrix((data, self._indices, self._indptr), shape=self._shape)

@@ -7,7 +7,8 @@ with :math:`(\partial_t h - w, \varphi - h) \ge 0` for all :math:`\varphi \in K`
 
 .. math::
 
-    h^{n+1} = \arg\min_{\varphi \in K_h} \tfrac12 \|\varphi - h^n\|_M^2 - \tau\,(F^{n+1/2}, \varphi),
+    h^{n+1} = \arg\min_{\varphi \in K_h}
+              \tfrac12 \|\varphi - h^n\|_M^2 - \tau\,(F^{n+1/2}, \varphi),
 
 one second-order cone per triangle (see :mod:`femsand.solvers.projection`).  The multiplier of
 the slope constraint is the surface flux: :math:`q_T = -\lambda_T / \tau` and
@@ -16,31 +17,29 @@ the slope constraint is the surface flux: :math:`q_T = -\lambda_T / \tau` and
 
 from __future__ import annotations
 
-import warnings
-
 import dataclasses
-import time as _time
-from dataclasses import dataclass, field
-from typing import Callable
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
 from femsand.analysis import diagnostics
+from femsand.errors import InputError
+from femsand.inputs.fields import check_support, nodal_field, triangle_field
+from femsand.inputs.sources import SourceLike, as_source
+from femsand.mesh.domain import Domain
+from femsand.mesh.p1 import P1Space, p1_space
+from femsand.run.engine import StepOutcome, run_model
+from femsand.run.events import Configuration, Event
+from femsand.run.results import RunResult
 from femsand.solvers.al import solve_al
 from femsand.solvers.alg2 import solve_alg2
 from femsand.solvers.clarabel import solve_clarabel
 from femsand.solvers.ipm import solve_ipm
 from femsand.solvers.newton import cholmod_available
-from femsand.mesh.domain import Domain
-from femsand.errors import ConvergenceError, InputError
-from femsand.mesh.p1 import P1Space, p1_space
 from femsand.solvers.projection import ProjectionProblem, ProjectionSolution
-from femsand.inputs.fields import check_support, nodal_field, triangle_field
-from femsand.inputs.sources import SourceLike, as_source
-from femsand.run.engine import StepOutcome, run_model
-from femsand.run.events import Configuration, Event
-from femsand.run.results import RunResult
 
 #: Solver backends of the projection step, their functions and default tolerances.
 SOLVERS = ("auto", "ipm", "al", "clarabel", "alg2")
@@ -67,8 +66,10 @@ def auto_solver(nnodes: int) -> str:
             f"no CHOLMOD binding imports, so solver='auto' takes Clarabel for this "
             f"{nnodes}-node mesh (the interior point with SuperLU is slower still above "
             f"{SUPERLU_IPM_LIMIT} nodes); 'pip install cvxopt' gives the interior point "
-            f"CHOLMOD, 3-6x faster than Clarabel on such meshes", RuntimeWarning,
-            stacklevel=3)
+            f"CHOLMOD, 3-6x faster than Clarabel on such meshes",
+            RuntimeWarning,
+            stacklevel=3,
+        )
     return "clarabel"
 
 
@@ -146,9 +147,18 @@ class VariationalModel:
         than ``k``, an unknown solver or an invalid source.
     """
 
-    def __init__(self, domain: Domain, k=1.0, support=0.0, source: SourceLike = None, *,
-                 solver: str = "auto", tol: float | None = None,
-                 solver_options: dict | None = None, mass: str = "lumped"):
+    def __init__(
+        self,
+        domain: Domain,
+        k=1.0,
+        support=0.0,
+        source: SourceLike = None,
+        *,
+        solver: str = "auto",
+        tol: float | None = None,
+        solver_options: dict | None = None,
+        mass: str = "lumped",
+    ):
         if not isinstance(domain, Domain):
             raise InputError(f"domain must be a femsand.Domain, got {type(domain).__name__}")
         if solver not in SOLVERS:
@@ -193,9 +203,15 @@ class VariationalModel:
         self._MfD = self.M[f][:, d].tocsr()
         Gx, Gy = S.Gx.tocsc(), S.Gy.tocsc()
         c = np.column_stack((Gx[:, d] @ self.h0[d], Gy[:, d] @ self.h0[d]))
-        self.problem = ProjectionProblem(M=self.M[f][:, f].tocsr(), b=np.zeros(f.size),
-                                         Gx=Gx[:, f].tocsr(), Gy=Gy[:, f].tocsr(), c=c,
-                                         area=S.area, k=cfg.k)
+        self.problem = ProjectionProblem(
+            M=self.M[f][:, f].tocsr(),
+            b=np.zeros(f.size),
+            Gx=Gx[:, f].tocsr(),
+            Gy=Gy[:, f].tocsr(),
+            c=c,
+            area=S.area,
+            k=cfg.k,
+        )
         self._boundary_tags = cfg.domain.boundary_tags()
         self._load_cache: np.ndarray | None = None
         self._step_load: tuple | None = None
@@ -217,8 +233,9 @@ class VariationalModel:
     def _solve(self, problem: ProjectionProblem, warm: dict | None) -> ProjectionSolution:
         return BACKENDS[self.solver](problem, tol=self.tol, warm=warm, **self.solver_options)
 
-    def step(self, h: np.ndarray, t: float, dt: float, warm: dict | None = None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, ProjectionSolution]:
+    def step(
+        self, h: np.ndarray, t: float, dt: float, warm: dict | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, ProjectionSolution]:
         """One implicit step from ``h`` at time ``t`` to ``t + dt``.
 
         Returns
@@ -252,8 +269,9 @@ class VariationalModel:
         sol.residuals["volume_drift"] = drift
         lam = sol.lam
         # reaction on the Dirichlet rows = minus the volume leaving through Gamma1
-        reaction = (M @ (h_new - h) - dt * F + S.Gx.T @ (S.area * lam[:, 0])
-                    + S.Gy.T @ (S.area * lam[:, 1]))
+        reaction = (
+            M @ (h_new - h) - dt * F + S.Gx.T @ (S.area * lam[:, 0]) + S.Gy.T @ (S.area * lam[:, 1])
+        )
         out = np.zeros_like(h)
         out[d] = -reaction[d]
         return h_new, lam, out, sol
@@ -266,18 +284,21 @@ class VariationalModel:
         ntri = self.space.area.size
         return {"h": self.h0.copy(), "flux": np.zeros((ntri, 2))}
 
-    def advance(self, state: dict, t: float, dt: float, estimate: bool = False
-                ) -> StepOutcome:
+    def advance(self, state: dict, t: float, dt: float, estimate: bool = False) -> StepOutcome:
         """One step for the run engine (warm-started from the previous one)."""
         h, lam, out, sol = self.step(state["h"], t, dt, self._warm)
         self._warm = dict(sol.state)
-        return StepOutcome(state={"h": h, "flux": -lam / dt},
-                           inflow=float(dt * self.load(t, t + dt).sum()), outflow=out,
-                           iterations=sol.iterations, linear_solves=sol.linear_solves,
-                           factorizations=sol.linear_solves if self.solver in ("ipm", "al")
-                           else 0,
-                           record={"volume_drift": sol.residuals["volume_drift"]
-                                   if self.fixed.size == 0 else np.nan})
+        return StepOutcome(
+            state={"h": h, "flux": -lam / dt},
+            inflow=float(dt * self.load(t, t + dt).sum()),
+            outflow=out,
+            iterations=sol.iterations,
+            linear_solves=sol.linear_solves,
+            factorizations=sol.linear_solves if self.solver in ("ipm", "al") else 0,
+            record={
+                "volume_drift": sol.residuals["volume_drift"] if self.fixed.size == 0 else np.nan
+            },
+        )
 
     def _m(self, flux: np.ndarray) -> np.ndarray:
         return np.hypot(flux[:, 0], flux[:, 1]) / self.k
@@ -285,9 +306,12 @@ class VariationalModel:
     def record(self, state: dict) -> dict:
         h, S = state["h"], self.space
         vol = diagnostics.volume(S, h - self.h0)
-        return {"volume": vol, "stored_volume": vol,
-                "max_slope_ratio": diagnostics.max_slope_ratio(S, h, self.k),
-                "min_thickness": float(np.min(h - self.h0))}
+        return {
+            "volume": vol,
+            "stored_volume": vol,
+            "max_slope_ratio": diagnostics.max_slope_ratio(S, h, self.k),
+            "min_thickness": float(np.min(h - self.h0)),
+        }
 
     def callback_args(self, state: dict) -> tuple:
         return state["h"], state["flux"], self._m(state["flux"])
@@ -303,14 +327,30 @@ class VariationalModel:
 
     def make_result(self, *, state, **run) -> VariationalResult:
         flux = state["flux"]
-        return VariationalResult(h=state["h"], h0=self.h0.copy(), flux=flux, m=self._m(flux),
-                                 solver=self.solver, domain=self.initial_configuration.domain,
-                                 **run)
+        return VariationalResult(
+            h=state["h"],
+            h0=self.h0.copy(),
+            flux=flux,
+            m=self._m(flux),
+            solver=self.solver,
+            domain=self.initial_configuration.domain,
+            **run,
+        )
 
-    def run(self, t_end: float, dt: float, output: str | None = None, *,
-            progress: bool = False, callback: Callable | None = None,
-            events: list[Event] | None = None, save_at=(), checkpoint: str | None = None,
-            checkpoint_every: int = 10, resume: str | None = None) -> VariationalResult:
+    def run(
+        self,
+        t_end: float,
+        dt: float,
+        output: str | None = None,
+        *,
+        progress: bool = False,
+        callback: Callable | None = None,
+        events: list[Event] | None = None,
+        save_at=(),
+        checkpoint: str | None = None,
+        checkpoint_every: int = 10,
+        resume: str | None = None,
+    ) -> VariationalResult:
         """Integrate from ``t = 0`` to ``t_end`` with steps ``dt``.
 
         Parameters
@@ -357,16 +397,33 @@ class VariationalModel:
         >>> bool(abs(res.volume[-1] - 0.2) < 1e-6)
         True
         """
-        return run_model(self, t_end, dt, output=output, progress=progress,
-                         callback=callback, events=events, save_at=save_at,
-                         checkpoint=checkpoint, checkpoint_every=checkpoint_every,
-                         resume=resume)
+        return run_model(
+            self,
+            t_end,
+            dt,
+            output=output,
+            progress=progress,
+            callback=callback,
+            events=events,
+            save_at=save_at,
+            checkpoint=checkpoint,
+            checkpoint_every=checkpoint_every,
+            resume=resume,
+        )
 
     def fields(self, state: dict, outcome: StepOutcome | None = None) -> tuple[dict, dict]:
         """Point and cell data written to VTK for a state."""
         h, flux = state["h"], state["flux"]
-        point = {"h": h, "thickness": h - self.h0, "support": self.h0,
-                 "boundary": self._boundary_tags}
-        cell = {"slope": diagnostics.slope(self.space, h), "flux": flux, "m": self._m(flux),
-                "k": self.k}
+        point = {
+            "h": h,
+            "thickness": h - self.h0,
+            "support": self.h0,
+            "boundary": self._boundary_tags,
+        }
+        cell = {
+            "slope": diagnostics.slope(self.space, h),
+            "flux": flux,
+            "m": self._m(flux),
+            "k": self.k,
+        }
         return point, cell

@@ -57,8 +57,7 @@ from femsand.mesh.domain import open_part_weights
 from femsand.run.events import event_configurations
 from femsand.run.history import History
 from femsand.run.schedule import AdaptiveSteps, FixedSteps, Schedule
-from femsand.run.trackers import (CallbackTracker, CheckpointTracker, ProgressTracker,
-                                  SeriesTracker)
+from femsand.run.trackers import CallbackTracker, CheckpointTracker, ProgressTracker, SeriesTracker
 
 __all__ = ["StepOutcome", "RunState", "run_model"]
 
@@ -122,8 +121,12 @@ class RunState:
 
     def save(self, path) -> None:
         """Write a checkpoint of the last complete step (atomically)."""
-        data = {"model": np.array(type(self.model).__name__), "t": self.t, "step": self.step,
-                "dt": np.nan if self.schedule.dt is None else self.schedule.dt}
+        data = {
+            "model": np.array(type(self.model).__name__),
+            "t": self.t,
+            "step": self.step,
+            "dt": np.nan if self.schedule.dt is None else self.schedule.dt,
+        }
         data.update({f"state:{k}": v for k, v in self.state.items()})
         data.update({f"memory:{k}": v for k, v in self.model.solver_memory().items()})
         data.update(self.history.to_arrays())
@@ -131,8 +134,8 @@ class RunState:
             data["snap:t"] = np.array([s[0] for s in self.snapshots])
             for i in range(1, len(self.snapshots[0])):
                 data[f"snap:{i}"] = np.array([s[i] for s in self.snapshots])
-        if self.series is not None:       # the frames of the time levels recorded only
-            entries = self.series.entries[:self.history.accepted + 1]
+        if self.series is not None:  # the frames of the time levels recorded only
+            entries = self.series.entries[: self.history.accepted + 1]
             data["pvd_times"] = np.array([e[0] for e in entries])
             data["pvd_files"] = np.array([e[1] for e in entries], dtype=str)
         save_checkpoint(path, data)
@@ -144,31 +147,38 @@ def _restore(path, model, schedule: Schedule, parts: list[str], fresh: dict):
     d = load_checkpoint(path)
     if "model" not in d or str(d["model"]) != type(model).__name__:
         what = str(d["model"]) if "model" in d else "another program"
-        raise InputError(f"checkpoint {path} was written by {what}, not "
-                         f"{type(model).__name__}")
+        raise InputError(f"checkpoint {path} was written by {what}, not {type(model).__name__}")
     state = {k[6:]: v for k, v in d.items() if k.startswith("state:")}
     for k, v in fresh.items():
         if k not in state or state[k].shape != v.shape:
             got = state[k].shape if k in state else "nothing"
-            raise InputError(f"checkpoint {path} was written for another mesh ({k!r} has "
-                             f"shape {got}, this model's {v.shape})")
+            raise InputError(
+                f"checkpoint {path} was written for another mesh ({k!r} has "
+                f"shape {got}, this model's {v.shape})"
+            )
     history = History.from_arrays(d)
     if history.parts != parts:
-        raise InputError(f"checkpoint {path} has other open boundary parts "
-                         f"{history.parts}, this run {parts}")
+        raise InputError(
+            f"checkpoint {path} has other open boundary parts {history.parts}, this run {parts}"
+        )
     dt = None if np.isnan(d["dt"]) else float(d["dt"])
     why = schedule.continues(np.asarray(history.levels["times"]), dt)
     if why:
-        raise InputError(f"checkpoint {path} was written for other times: {why}; resume "
-                         "with the same dt, events and save_at (t_end may be later)")
+        raise InputError(
+            f"checkpoint {path} was written for other times: {why}; resume "
+            "with the same dt, events and save_at (t_end may be later)"
+        )
     snapshots = []
     if "snap:t" in d:
-        cols = [d["snap:t"].tolist()] + [list(d[f"snap:{i}"]) for i in range(1, 1 + sum(
-            k.startswith("snap:") and k != "snap:t" for k in d))]
+        cols = [d["snap:t"].tolist()] + [
+            list(d[f"snap:{i}"])
+            for i in range(1, 1 + sum(k.startswith("snap:") and k != "snap:t" for k in d))
+        ]
         snapshots = [tuple(s) for s in zip(*cols)]
     memory = {k[7:]: v for k, v in d.items() if k.startswith("memory:")}
-    entries = (list(zip(d["pvd_times"].tolist(), d["pvd_files"].tolist()))
-               if "pvd_files" in d else None)
+    entries = (
+        list(zip(d["pvd_times"].tolist(), d["pvd_files"].tolist())) if "pvd_files" in d else None
+    )
     return state, history, snapshots, float(d["step"]), memory, entries
 
 
@@ -178,11 +188,22 @@ def _positive_int(v, name: str) -> int:
     return int(v)
 
 
-def run_model(model, t_end: float, dt: float | None = None, *, output: str | None = None,
-              progress: bool = False, callback=None, events=None, save_at=(),
-              checkpoint: str | None = None, checkpoint_every: int = 10,
-              resume: str | None = None, dt0: float | None = None,
-              dt_max: float | None = None):
+def run_model(
+    model,
+    t_end: float,
+    dt: float | None = None,
+    *,
+    output: str | None = None,
+    progress: bool = False,
+    callback=None,
+    events=None,
+    save_at=(),
+    checkpoint: str | None = None,
+    checkpoint_every: int = 10,
+    resume: str | None = None,
+    dt0: float | None = None,
+    dt_max: float | None = None,
+):
     """Integrate ``model`` from its initial state (or a checkpoint) to ``t_end``.
 
     Parameters
@@ -229,8 +250,9 @@ def run_model(model, t_end: float, dt: float | None = None, *, output: str | Non
         and the residual reached).
     """
     events = list(events or [])
-    configs = event_configurations(model.initial_configuration, events, model.space,
-                                   model.check_configuration)
+    configs = event_configurations(
+        model.initial_configuration, events, model.space, model.check_configuration
+    )
     if dt is None and not model.adaptive:
         raise InputError(f"{type(model).__name__} needs a step: pass dt")
     schedule = Schedule.build(t_end, dt, events, save_at)
@@ -251,16 +273,18 @@ def run_model(model, t_end: float, dt: float | None = None, *, output: str | Non
     state = model.initial_state()
     history = History(parts)
     history.start(0.0, model.record(state))
-    run = RunState(model=model, schedule=schedule, state=state, history=history,
-                   step=control.first())
+    run = RunState(
+        model=model, schedule=schedule, state=state, history=history, step=control.first()
+    )
     pending = list(configs)
     memory, entries = {}, None
     if resume is not None:
-        (run.state, run.history, run.snapshots, run.step, memory,
-         entries) = _restore(resume, model, schedule, parts, state)
+        (run.state, run.history, run.snapshots, run.step, memory, entries) = _restore(
+            resume, model, schedule, parts, state
+        )
         run.step = min(run.step, control.first()) if dt is not None else run.step
         tol = 1e-9 * run.step
-        while pending and pending[0][0].time < run.t - tol:     # passed: applied already
+        while pending and pending[0][0].time < run.t - tol:  # passed: applied already
             model.configure(pending.pop(0)[1])
         model.restore_solver_memory(memory)
     trackers = []
@@ -285,7 +309,7 @@ def run_model(model, t_end: float, dt: float | None = None, *, output: str | Non
                 weights = open_part_weights(model.domain)
             target = float(schedule.marks[imark])
             tau = min(run.step, target - t)
-            if target - t - tau < 1e-3 * tau:       # do not leave a sliver before a mark
+            if target - t - tau < 1e-3 * tau:  # do not leave a sliver before a mark
                 tau = target - t
             t0 = time.perf_counter()
             try:
@@ -295,8 +319,10 @@ def run_model(model, t_end: float, dt: float | None = None, *, output: str | Non
                     run.save(checkpoint)
                 raise ConvergenceError(
                     f"step {run.history.accepted + 1} (t = {t:.6g} -> {t + tau:.6g}, "
-                    f"dt = {tau:.3g}): {exc}", residual=exc.residual,
-                    iterations=exc.iterations) from exc
+                    f"dt = {tau:.3g}): {exc}",
+                    residual=exc.residual,
+                    iterations=exc.iterations,
+                ) from exc
             seconds = time.perf_counter() - t0
             run.history.attempt(outcome)
             if not outcome.converged or (dt is None and outcome.error > 1.0):
@@ -304,15 +330,20 @@ def run_model(model, t_end: float, dt: float | None = None, *, output: str | Non
                 run.step = control.rejected(tau, outcome.converged, outcome.error)
                 if run.step < dt_min:
                     if checkpoint:
-                        run.save(checkpoint)            # the last good state
-                    what = ("the solver did not converge" if not outcome.converged else
-                            f"error estimate {outcome.error:.3g} > 1")
+                        run.save(checkpoint)  # the last good state
+                    what = (
+                        "the solver did not converge"
+                        if not outcome.converged
+                        else f"error estimate {outcome.error:.3g} > 1"
+                    )
                     raise ConvergenceError(
                         f"step {run.history.accepted + 1} from t = {t:.6g} with dt = "
                         f"{tau:.3g} failed ({what}; residual {outcome.residual:.3e} after "
                         f"{outcome.iterations} iterations) and the next step would be below "
-                        f"dt_min = {dt_min:.2g}", residual=outcome.residual,
-                        iterations=outcome.iterations)
+                        f"dt_min = {dt_min:.2g}",
+                        residual=outcome.residual,
+                        iterations=outcome.iterations,
+                    )
                 continue
             landed = tau == target - t
             t_new = target if landed else t + tau
@@ -335,6 +366,10 @@ def run_model(model, t_end: float, dt: float | None = None, *, output: str | Non
             tr.close()
         model.configure(model.initial_configuration)
     arrays = run.history.arrays()
-    return model.make_result(**arrays, state=run.state, snapshots=run.snapshots,
-                             seconds=time.perf_counter() - tic,
-                             output=run.series.pvd if run.series else None)
+    return model.make_result(
+        **arrays,
+        state=run.state,
+        snapshots=run.snapshots,
+        seconds=time.perf_counter() - tic,
+        output=run.series.pvd if run.series else None,
+    )

@@ -57,8 +57,11 @@ class Event:
     source: Any = KEEP
 
     def __post_init__(self):
-        if not isinstance(self.time, (int, float, np.floating)) or not math.isfinite(self.time) \
-                or self.time <= 0:
+        if (
+            not isinstance(self.time, (int, float, np.floating))
+            or not math.isfinite(self.time)
+            or self.time <= 0
+        ):
             raise InputError(f"event time must be a positive finite number, got {self.time!r}")
 
 
@@ -72,8 +75,9 @@ class Configuration:
     source: Source
 
 
-def event_configurations(initial: Configuration, events, space: P1Space, check=None
-                         ) -> list[tuple[Event, Configuration]]:
+def event_configurations(
+    initial: Configuration, events, space: P1Space, check=None
+) -> list[tuple[Event, Configuration]]:
     """The configuration after each event, in time order, validated before any work.
 
     Parameters
@@ -99,8 +103,11 @@ def event_configurations(initial: Configuration, events, space: P1Space, check=N
             raise InputError(f"events must be femsand.Event objects, got {ev!r}")
         domain, k, source = cfg.domain, cfg.k, cfg.source
         if ev.open is not KEEP or ev.wall is not KEEP:
-            domain = Domain(domain.mesh, open=None if ev.open is KEEP else ev.open,
-                            wall=None if ev.wall is KEEP else ev.wall)
+            domain = Domain(
+                domain.mesh,
+                open=None if ev.open is KEEP else ev.open,
+                wall=None if ev.wall is KEEP else ev.wall,
+            )
         if ev.k is not KEEP:
             k = triangle_field(ev.k, space, f"k of the event at t={ev.time:g}")
         if ev.source is not KEEP:

@@ -15,8 +15,13 @@ from femsand.analysis import diagnostics
 __all__ = ["History"]
 
 #: Per-step columns and their dtypes.
-STEP_COLUMNS = {"step_sizes": float, "iterations": int, "linear_solves": int,
-                "step_seconds": float, "error_estimates": float}
+STEP_COLUMNS = {
+    "step_sizes": float,
+    "iterations": int,
+    "linear_solves": int,
+    "step_seconds": float,
+    "error_estimates": float,
+}
 #: Totals over every attempt, rejected ones included.
 TOTALS = ("rejected", "total_iterations", "total_linear_solves", "total_factorizations")
 
@@ -52,17 +57,29 @@ class History:
     def reject(self) -> None:
         self.totals["rejected"] += 1
 
-    def accept(self, t: float, tau: float, outcome, part_weights: dict, seconds: float,
-               record: dict[str, float]) -> None:
+    def accept(
+        self,
+        t: float,
+        tau: float,
+        outcome,
+        part_weights: dict,
+        seconds: float,
+        record: dict[str, float],
+    ) -> None:
         """Record an accepted step ending at ``t`` and the time level it reached."""
         out = outcome.outflow
         by_part = {p: self.by_part[p][-1] for p in self.parts}
         for name, w in part_weights.items():
             by_part[name] += float(w @ out)
         self._level(t, outcome.inflow, by_part, record, outflow=float(out.sum()))
-        for key, value in (("step_sizes", tau), ("iterations", outcome.iterations),
-                           ("linear_solves", outcome.linear_solves), ("step_seconds", seconds),
-                           ("error_estimates", outcome.error), *outcome.record.items()):
+        for key, value in (
+            ("step_sizes", tau),
+            ("iterations", outcome.iterations),
+            ("linear_solves", outcome.linear_solves),
+            ("step_seconds", seconds),
+            ("error_estimates", outcome.error),
+            *outcome.record.items(),
+        ):
             self.steps.setdefault(key, []).append(value)
 
     def _level(self, t, inflow, by_part, record, outflow: float = 0.0) -> None:
@@ -88,14 +105,16 @@ class History:
     def balance(self) -> float:
         """Relative mass-balance error at the last time level."""
         lv = self.levels
-        return float(diagnostics.balance_error(lv["stored_volume"][-1], lv["inflow"][-1],
-                                               lv["outflow"][-1]))
+        return float(
+            diagnostics.balance_error(lv["stored_volume"][-1], lv["inflow"][-1], lv["outflow"][-1])
+        )
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Every column as an array: time levels, per-step columns, outflow per part."""
         out = {k: np.asarray(v, dtype=float) for k, v in self.levels.items()}
-        out.update({k: np.asarray(v, dtype=STEP_COLUMNS.get(k, float))
-                    for k, v in self.steps.items()})
+        out.update(
+            {k: np.asarray(v, dtype=STEP_COLUMNS.get(k, float)) for k, v in self.steps.items()}
+        )
         out["outflow_by_part"] = {p: np.asarray(v, dtype=float) for p, v in self.by_part.items()}
         out.update(self.totals, accepted=self.accepted)
         return out
@@ -109,24 +128,30 @@ class History:
         cols.update(inflow=lv["inflow"], outflow=lv["outflow"])
         for p in self.parts:
             cols[f"outflow:{p}"] = np.asarray(self.by_part[p], dtype=float)
-        cols["balance_error"] = diagnostics.balance_error(lv["stored_volume"], lv["inflow"],
-                                                          lv["outflow"])
+        cols["balance_error"] = diagnostics.balance_error(
+            lv["stored_volume"], lv["inflow"], lv["outflow"]
+        )
         return cols
 
     # -- checkpoints -------------------------------------------------------------------
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Everything, as flat arrays for a checkpoint."""
         d = {f"level:{k}": np.asarray(v, dtype=float) for k, v in self.levels.items()}
-        d.update({f"step:{k}": np.asarray(v, dtype=STEP_COLUMNS.get(k, float))
-                  for k, v in self.steps.items()})
+        d.update(
+            {
+                f"step:{k}": np.asarray(v, dtype=STEP_COLUMNS.get(k, float))
+                for k, v in self.steps.items()
+            }
+        )
         d["part_names"] = np.array(self.parts, dtype=str)
-        d["part_outflow"] = np.array([self.by_part[p] for p in self.parts], dtype=float
-                                     ).reshape(len(self.parts), -1)
+        d["part_outflow"] = np.array([self.by_part[p] for p in self.parts], dtype=float).reshape(
+            len(self.parts), -1
+        )
         d["totals"] = np.array([self.totals[k] for k in TOTALS], dtype=np.int64)
         return d
 
     @classmethod
-    def from_arrays(cls, d: dict) -> "History":
+    def from_arrays(cls, d: dict) -> History:
         h = cls([str(p) for p in d["part_names"]])
         h.levels = {k[6:]: v.tolist() for k, v in d.items() if k.startswith("level:")}
         h.steps = {k[5:]: v.tolist() for k, v in d.items() if k.startswith("step:")}

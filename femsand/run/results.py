@@ -97,12 +97,16 @@ class RunResult:
         """One line summarising the final mass balance."""
         transit = self.stored_volume[-1] - self.volume[-1]
         held = f" + in transit {transit:.4g}" if transit else ""
-        return (f"t = {self.times[-1]:.6g}: volume {self.volume[-1]:.10g}{held} = inflow "
-                f"{self.inflow[-1]:.10g} - outflow {self.outflow[-1]:.10g} "
-                f"(relative error {self.balance_error[-1]:.2e})")
+        return (
+            f"t = {self.times[-1]:.6g}: volume {self.volume[-1]:.10g}{held} = inflow "
+            f"{self.inflow[-1]:.10g} - outflow {self.outflow[-1]:.10g} "
+            f"(relative error {self.balance_error[-1]:.2e})"
+        )
 
     def stats_line(self) -> str:
         """Accepted / rejected steps, iterations, linear solves, wall time."""
-        return (f"{self.accepted} accepted + {self.rejected} rejected steps, "
-                f"{self.total_iterations} iterations, {self.total_linear_solves} linear "
-                f"solves ({self.total_factorizations} factorisations), {self.seconds:.1f} s")
+        return (
+            f"{self.accepted} accepted + {self.rejected} rejected steps, "
+            f"{self.total_iterations} iterations, {self.total_linear_solves} linear "
+            f"solves ({self.total_factorizations} factorisations), {self.seconds:.1f} s"
+        )

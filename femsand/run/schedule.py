@@ -18,8 +18,12 @@ __all__ = ["time_grid", "with_event_times", "Schedule", "FixedSteps", "AdaptiveS
 
 
 def _positive(name: str, v) -> float:
-    if not isinstance(v, (int, float, np.floating, np.integer)) or isinstance(v, bool) \
-            or not math.isfinite(v) or v <= 0:
+    if (
+        not isinstance(v, (int, float, np.floating, np.integer))
+        or isinstance(v, bool)
+        or not math.isfinite(v)
+        or v <= 0
+    ):
         raise InputError(f"{name} must be a positive finite number, got {v!r}")
     return float(v)
 
@@ -74,7 +78,7 @@ class Schedule:
     dt: float | None
 
     @classmethod
-    def build(cls, t_end: float, dt: float | None, events=(), save_at=()) -> "Schedule":
+    def build(cls, t_end: float, dt: float | None, events=(), save_at=()) -> Schedule:
         """Marks from a fixed-step grid (or just ``t_end``), event and save times.
 
         Raises
@@ -87,8 +91,9 @@ class Schedule:
         t_end = float(grid[-1])
         save = np.unique(np.atleast_1d(np.asarray(save_at, dtype=float)))
         if np.any(~np.isfinite(save)) or np.any(save <= 0) or np.any(save > t_end):
-            raise InputError(f"save_at times must lie in (0, t_end = {t_end:g}], "
-                             f"got {save.tolist()}")
+            raise InputError(
+                f"save_at times must lie in (0, t_end = {t_end:g}], got {save.tolist()}"
+            )
         base = grid if dt is not None else np.array([0.0, t_end])
         marks = with_event_times(np.unique(np.concatenate((base, save))), list(events))
         return cls(marks=marks[1:], save_at=save, dt=None if dt is None else float(dt))
@@ -112,8 +117,9 @@ class Schedule:
         taken was a step end of the earlier run: then the earlier steps are the first
         steps of this schedule and the run continues, to a later ``t_end`` too.
         """
-        if (dt is None) != (self.dt is None) or (dt is not None and
-                                                  not math.isclose(dt, self.dt, rel_tol=1e-12)):
+        if (dt is None) != (self.dt is None) or (
+            dt is not None and not math.isclose(dt, self.dt, rel_tol=1e-12)
+        ):
             old = "adaptive" if dt is None else f"dt = {dt:g}"
             new = "adaptive" if self.dt is None else f"dt = {self.dt:g}"
             return f"it was run with {old} steps, not {new}"
@@ -124,8 +130,10 @@ class Schedule:
         passed = self.marks[self.marks <= t + tol]
         missing = [float(m) for m in passed if np.min(np.abs(taken - m)) > tol]
         if missing:
-            return (f"no step of it ended at t = {missing[0]:g}, a step end of this run "
-                    "(t_end, dt, events or save_at differ)")
+            return (
+                f"no step of it ended at t = {missing[0]:g}, a step end of this run "
+                "(t_end, dt, events or save_at differ)"
+            )
         return None
 
 

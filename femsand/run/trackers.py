@@ -35,8 +35,9 @@ class SeriesTracker:
 
     def after_step(self, run, outcome) -> None:
         self.writer.write(run.t, *run.model.fields(run.state, outcome))
-        write_history_csv(self.writer.pvd.with_suffix(".csv"),
-                          run.history.table(run.model.history_columns))
+        write_history_csv(
+            self.writer.pvd.with_suffix(".csv"), run.history.table(run.model.history_columns)
+        )
 
     def close(self) -> None:
         pass
@@ -69,9 +70,13 @@ class ProgressTracker:
         if enabled:
             from tqdm.auto import tqdm
 
-            self.bar = tqdm(total=float(t_end), desc=desc, unit="t", leave=True,
-                            bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g} "
-                                       "[{elapsed}<{remaining}]{postfix}")
+            self.bar = tqdm(
+                total=float(t_end),
+                desc=desc,
+                unit="t",
+                leave=True,
+                bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g} [{elapsed}<{remaining}]{postfix}",
+            )
         self.t = 0.0
 
     def _move(self, t: float, **info) -> None:
@@ -85,8 +90,12 @@ class ProgressTracker:
         self._move(run.t)
 
     def after_step(self, run, outcome) -> None:
-        self._move(run.t, dt=f"{run.history.steps['step_sizes'][-1]:.3g}",
-                   it=outcome.iterations, balance=f"{run.history.balance():.1e}")
+        self._move(
+            run.t,
+            dt=f"{run.history.steps['step_sizes'][-1]:.3g}",
+            it=outcome.iterations,
+            balance=f"{run.history.balance():.1e}",
+        )
 
     def close(self) -> None:
         if self.bar is not None:

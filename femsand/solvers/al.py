@@ -59,7 +59,6 @@ down on the walled bin).  The interior point remains the recommended projection 
 from __future__ import annotations
 
 import logging
-
 import time
 
 import numpy as np
@@ -67,8 +66,13 @@ import scipy.sparse as sp
 
 from femsand.errors import ConvergenceError
 from femsand.solvers.newton import NewtonCache
-from femsand.solvers.projection import (ProjectionProblem, ProjectionSolution, check_problem, kkt_residuals,
-                         warm_state)
+from femsand.solvers.projection import (
+    ProjectionProblem,
+    ProjectionSolution,
+    check_problem,
+    kkt_residuals,
+    warm_state,
+)
 
 log = logging.getLogger(__name__)
 
@@ -82,8 +86,10 @@ def default_al_penalty(problem: ProjectionProblem, scale: float = 1.0) -> float:
     average, independently of the mesh size and the units of ``x``.
     """
     A = problem.area
-    dK = (sp.csr_matrix(problem.Gx).multiply(problem.Gx).T @ A
-          + sp.csr_matrix(problem.Gy).multiply(problem.Gy).T @ A)
+    dK = (
+        sp.csr_matrix(problem.Gx).multiply(problem.Gx).T @ A
+        + sp.csr_matrix(problem.Gy).multiply(problem.Gy).T @ A
+    )
     dM = problem.M.diagonal()
     return float(scale * dM.mean() / max(dK.mean(), 1e-300))
 
@@ -106,8 +112,11 @@ class _Penalised:
         rho = np.where(act, self.k / np.maximum(ny, 1e-300), 1.0)
         ux, uy = yx / np.maximum(ny, 1e-300), yy / np.maximum(ny, 1e-300)
         c = np.where(act, self.r * self.area, 0.0)
-        return (c * (1.0 - rho + rho * ux * ux), c * (rho * ux * uy),
-                c * (1.0 - rho + rho * uy * uy))
+        return (
+            c * (1.0 - rho + rho * ux * ux),
+            c * (rho * ux * uy),
+            c * (1.0 - rho + rho * uy * uy),
+        )
 
     def curvature(self, yx, yy, ny, dx, dy):
         """``sum_T a_T r d_T^T D_T d_T`` along the direction ``d`` (gradient change)."""
@@ -157,10 +166,18 @@ def _line_search(pen, y0x, y0y, gdx, gdy, c1, c2, max_eval=30, rtol=1e-2):
         n += 1
 
 
-def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 500,
-             penalty: float | None = None, warm=None, factorization: str = "auto",
-             inner_ratio: float = 0.1, penalty_growth: float = 10.0,
-             verbose: bool = False) -> ProjectionSolution:
+def solve_al(
+    problem: ProjectionProblem,
+    *,
+    tol: float = 1e-8,
+    max_iter: int = 500,
+    penalty: float | None = None,
+    warm=None,
+    factorization: str = "auto",
+    inner_ratio: float = 0.1,
+    penalty_growth: float = 10.0,
+    verbose: bool = False,
+) -> ProjectionSolution:
     r"""Solve the projection step by an augmented Lagrangian with semismooth Newton steps.
 
     Minimises :math:`\tfrac12 x^T M x - b^T x` subject to :math:`|g_T(x)| \le k_T` on every
@@ -218,7 +235,7 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 5
     n, T = problem.n, problem.ntri
     area, kk, M, b = problem.area, problem.k, problem.M, problem.b
     Gx, Gy = problem.Gx, problem.Gy
-    GxT, GyT = Gx.T, Gy.T          # views, not copies
+    GxT, GyT = Gx.T, Gy.T  # views, not copies
     cx, cy = problem.c[:, 0], problem.c[:, 1]
 
     wstate = warm_state(warm)
@@ -299,19 +316,33 @@ def solve_al(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 5
 
     lam_out = np.column_stack((px, py))
     elapsed = time.perf_counter() - t_start
-    residuals = {"primal": pres, "dual": dres, "penalty": r, "multiplier_updates": updates,
-                 "line_search_evaluations": nls, "status": status, "backend": fac.backend,
-                 "time": elapsed, "time_factor": fac.time, "time_assemble": t_asm,
-                 "time_setup": t_setup}
+    residuals = {
+        "primal": pres,
+        "dual": dres,
+        "penalty": r,
+        "multiplier_updates": updates,
+        "line_search_evaluations": nls,
+        "status": status,
+        "backend": fac.backend,
+        "time": elapsed,
+        "time_factor": fac.time,
+        "time_assemble": t_asm,
+        "time_setup": t_setup,
+    }
     if status != "solved":
         raise ConvergenceError(
             f"augmented Lagrangian stopped ({status}) after {iters} Newton steps and "
             f"{updates} multiplier updates: constraint residual {pres:.2e}, stationarity "
             f"{dres:.2e} (tol {tol:.1e}, penalty {r:.2e})",
-            residual=max(pres, dres), iterations=iters)
+            residual=max(pres, dres),
+            iterations=iters,
+        )
     residuals.update(kkt_residuals(problem, x, lam_out))
-    return ProjectionSolution(x=x, lam=lam_out, iterations=iters,
-                              linear_solves=iters + int(cold),
-                              residuals=residuals,
-                              state={"x": x, "lam": lam_out, "cache": cache,
-                                     "backend": fac.backend, "history": hist})
+    return ProjectionSolution(
+        x=x,
+        lam=lam_out,
+        iterations=iters,
+        linear_solves=iters + int(cold),
+        residuals=residuals,
+        state={"x": x, "lam": lam_out, "cache": cache, "backend": fac.backend, "history": hist},
+    )

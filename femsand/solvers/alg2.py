@@ -48,9 +48,16 @@ def default_penalty(problem: ProjectionProblem) -> float:
     return 8.0 * h * float(np.sqrt(problem.area.sum()))
 
 
-def solve_alg2(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int = 50_000,
-               r: float | None = None, alpha: float = 1.7, linear: str = "auto",
-               warm: dict | None = None) -> ProjectionSolution:
+def solve_alg2(
+    problem: ProjectionProblem,
+    *,
+    tol: float = 1e-8,
+    max_iter: int = 50_000,
+    r: float | None = None,
+    alpha: float = 1.7,
+    linear: str = "auto",
+    warm: dict | None = None,
+) -> ProjectionSolution:
     r"""Solve the projection problem with ALG2.
 
     Parameters
@@ -86,7 +93,7 @@ def solve_alg2(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int =
     solves0 = lin.solves
     a = problem.area[:, None]
     k = problem.k
-    knorm = np.sqrt(np.sum(problem.area * k ** 2))
+    knorm = np.sqrt(np.sum(problem.area * k**2))
     x = warm.get("x")
     x = np.zeros(problem.n) if x is None or x.shape != (problem.n,) else x.copy()
     p = warm.get("p")
@@ -97,7 +104,7 @@ def solve_alg2(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int =
     c = problem.c
     GxT, GyT = problem.Gx.T.tocsr(), problem.Gy.T.tocsr()
     primal = dual = np.inf
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (it is the count reported)
         y = a * (lam - r * (p - c))
         x = lin.solve(problem.b - GxT @ y[:, 0] - GyT @ y[:, 1], x0=x)
         g = problem.gradients(x)
@@ -113,7 +120,15 @@ def solve_alg2(problem: ProjectionProblem, *, tol: float = 1e-8, max_iter: int =
         raise ConvergenceError(
             f"ALG2 did not converge in {max_iter} iterations: primal residual {primal:.3e}, "
             f"dual residual {dual:.3e} (tolerance {tol:.1e})",
-            residual=max(primal, dual), iterations=max_iter)
+            residual=max(primal, dual),
+            iterations=max_iter,
+        )
     state = dict(x=x, p=p, lam=lam, linear_solver=lin, linear_key=key)
-    return ProjectionSolution(x=x, lam=lam, iterations=it, linear_solves=lin.solves - solves0,
-                              residuals=dict(primal=primal, dual=dual), state=state)
+    return ProjectionSolution(
+        x=x,
+        lam=lam,
+        iterations=it,
+        linear_solves=lin.solves - solves0,
+        residuals=dict(primal=primal, dual=dual),
+        state=state,
+    )

@@ -11,14 +11,24 @@ import numpy as np
 import scipy.sparse as sp
 
 from femsand.errors import ConvergenceError
-from femsand.solvers.projection import (ProjectionProblem, ProjectionSolution, check_problem,
-                                        kkt_residuals)
+from femsand.solvers.projection import (
+    ProjectionProblem,
+    ProjectionSolution,
+    check_problem,
+    kkt_residuals,
+)
 
 __all__ = ["solve_clarabel"]
 
 
-def solve_clarabel(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int = 200,
-                   warm=None, verbose: bool = False) -> ProjectionSolution:
+def solve_clarabel(
+    problem: ProjectionProblem,
+    *,
+    tol: float = 1e-10,
+    max_iter: int = 200,
+    warm=None,
+    verbose: bool = False,
+) -> ProjectionSolution:
     """Solve the projection step with the Clarabel conic interior-point solver.
 
     Solves
@@ -101,9 +111,14 @@ def solve_clarabel(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: 
     z = np.asarray(sol.z, dtype=float)
     # Clarabel: P x + q + A^T z = 0  =>  M x - b - Gx^T(area z1) - Gy^T(area z2) = 0
     lam = -np.column_stack((z[1::3], z[2::3]))
-    residuals = {"gap_rel": float(info.gap_rel), "gap_abs": float(info.gap_abs),
-                 "res_primal": float(info.res_primal), "res_dual": float(info.res_dual),
-                 "status": status, "time": elapsed}
+    residuals = {
+        "gap_rel": float(info.gap_rel),
+        "gap_abs": float(info.gap_abs),
+        "res_primal": float(info.res_primal),
+        "res_dual": float(info.res_dual),
+        "status": status,
+        "time": elapsed,
+    }
     if x.shape == (n,) and np.all(np.isfinite(x)):
         residuals.update(kkt_residuals(problem, x, lam))
     iters = int(sol.iterations)
@@ -111,15 +126,26 @@ def solve_clarabel(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: 
     if status == "Solved":
         pass
     elif status == "AlmostSolved":
-        warnings.warn(f"Clarabel AlmostSolved after {iters} iterations: gap_rel "
-                      f"{residuals['gap_rel']:.2e}, res_primal {residuals['res_primal']:.2e}, "
-                      f"res_dual {residuals['res_dual']:.2e} (tol {tol:.1e})",
-                      RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            f"Clarabel AlmostSolved after {iters} iterations: gap_rel "
+            f"{residuals['gap_rel']:.2e}, res_primal {residuals['res_primal']:.2e}, "
+            f"res_dual {residuals['res_dual']:.2e} (tol {tol:.1e})",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     else:
         raise ConvergenceError(
             f"Clarabel stopped with status {status} after {iters} iterations: gap_rel "
             f"{residuals['gap_rel']:.2e}, res_primal {residuals['res_primal']:.2e}, "
             f"res_dual {residuals['res_dual']:.2e} (tol {tol:.1e})",
-            residual=worst, iterations=iters)
-    return ProjectionSolution(x=x, lam=lam, iterations=iters, linear_solves=iters,
-                              residuals=residuals, state={"backend": "clarabel"})
+            residual=worst,
+            iterations=iters,
+        )
+    return ProjectionSolution(
+        x=x,
+        lam=lam,
+        iterations=iters,
+        linear_solves=iters,
+        residuals=residuals,
+        state={"backend": "clarabel"},
+    )

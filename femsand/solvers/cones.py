@@ -37,8 +37,8 @@ class NTScaling:
         self.q = 1.0 / (1.0 + self.w0)
         self.eta = np.sqrt(ns / nz)
         self.ieta = 1.0 / self.eta
-        self.lam = self.w(z)                      # lambda = W z = W^-1 s
-        self.lnrm = np.sqrt(ns * nz)              # sqrt(lambda^T J lambda)
+        self.lam = self.w(z)  # lambda = W z = W^-1 s
+        self.lnrm = np.sqrt(ns * nz)  # sqrt(lambda^T J lambda)
 
     def _apply(self, v, sign, scale):
         """``W v`` (sign +1, scale eta) or ``W^-1 v`` (sign -1, scale 1/eta): the inverse

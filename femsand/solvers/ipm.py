@@ -30,8 +30,13 @@ import numpy as np
 from femsand.errors import ConvergenceError
 from femsand.solvers.cones import ConeMap, NTScaling, jdiv, jprod
 from femsand.solvers.newton import NewtonCache
-from femsand.solvers.projection import (ProjectionProblem, ProjectionSolution, check_problem,
-                                        kkt_residuals, warm_state)
+from femsand.solvers.projection import (
+    ProjectionProblem,
+    ProjectionSolution,
+    check_problem,
+    kkt_residuals,
+    warm_state,
+)
 
 __all__ = ["solve_ipm"]
 
@@ -60,8 +65,9 @@ class _Newton:
         self.lam, self.lnrm = W.lam, W.lnrm
         c, wx, wy = self.a2 * W.ieta * W.ieta, W.wx, W.wy
         t0 = time.perf_counter()
-        H = self.asm.assemble(c * (1.0 + 2.0 * wx * wx), c * (2.0 * wx * wy),
-                              c * (1.0 + 2.0 * wy * wy))
+        H = self.asm.assemble(
+            c * (1.0 + 2.0 * wx * wx), c * (2.0 * wx * wy), c * (1.0 + 2.0 * wy * wy)
+        )
         self.t_assemble += time.perf_counter() - t0
         self.factorizations += 1
         try:
@@ -93,8 +99,11 @@ class _Newton:
             e1 = rhs_x - self.M @ dx - A.transpose(W.winv(dzt))
             e2 = rhs_z - A.apply(dx) - W.w(dst)
             e3 = rc - jprod(self.lam, dst + dzt)
-            nrm = (np.linalg.norm(e1) / self.nb + np.linalg.norm(e2) / self.nh
-                   + np.linalg.norm(e3) / nrc)
+            nrm = (
+                np.linalg.norm(e1) / self.nb
+                + np.linalg.norm(e2) / self.nh
+                + np.linalg.norm(e3) / nrc
+            )
             if best is not None and nrm >= 0.5 * best[0]:
                 if nrm >= best[0]:
                     dx, dst, dzt = best[1:]
@@ -108,8 +117,9 @@ class _Newton:
         return dx, dst, dzt
 
 
-def _mehrotra_correctors(newton: _Newton, rx, rz, ll, sigma_mu, step, amax, rc, count,
-                         step_fraction):
+def _mehrotra_correctors(
+    newton: _Newton, rx, rz, ll, sigma_mu, step, amax, rc, count, step_fraction
+):
     """Extra correctors: the second-order term recomputed from the corrected direction,
     kept while it lengthens the step."""
     W = newton.W
@@ -156,11 +166,21 @@ def _centrality_correctors(newton: _Newton, sigma_mu, step, amax, rc, count, ste
     return (dx, dst, dzt), amax, rc
 
 
-def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int = 80,
-              warm=None, factorization: str = "auto", step_fraction: float = 0.99,
-              refine_below: float = 1e-6, gap_factor: float = 0.1,
-              correctors: int = 2, centrality: int = 0, warm_start: bool = False,
-              verbose: bool = False) -> ProjectionSolution:
+def solve_ipm(
+    problem: ProjectionProblem,
+    *,
+    tol: float = 1e-10,
+    max_iter: int = 80,
+    warm=None,
+    factorization: str = "auto",
+    step_fraction: float = 0.99,
+    refine_below: float = 1e-6,
+    gap_factor: float = 0.1,
+    correctors: int = 2,
+    centrality: int = 0,
+    warm_start: bool = False,
+    verbose: bool = False,
+) -> ProjectionSolution:
     """Solve the projection step with a structure-exploiting primal-dual interior-point method.
 
     Solves
@@ -181,7 +201,8 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
 
     (a 2x2 block per triangle) assembled vectorised into a sparsity pattern computed once and
     factorised once per iteration: CHOLMOD with a reused symbolic analysis when
-    a binding (cvxopt or scikit-sparse) imports, SuperLU in symmetric mode otherwise.  When the residuals
+    a binding (cvxopt or scikit-sparse) imports, SuperLU in symmetric mode otherwise.  When
+    the residuals
     stall late in the iteration (H then spans many orders of magnitude), each step is refined
     on the full (unreduced) Newton system, which brings the dual residual back to rounding
     level.
@@ -262,11 +283,24 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
     if not np.any(b) and np.all(np.hypot(problem.c[:, 0], problem.c[:, 1]) <= kk):
         # nothing to move and x = 0 admissible: it is the minimiser (no relative gap exists)
         x0, lam0 = np.zeros(n), np.zeros((T, 2))
-        res = {"primal": 0.0, "dual": 0.0, "gap": 0.0, "status": "solved",
-               "backend": "none", "solves": 0, "time": time.perf_counter() - t_start}
+        res = {
+            "primal": 0.0,
+            "dual": 0.0,
+            "gap": 0.0,
+            "status": "solved",
+            "backend": "none",
+            "solves": 0,
+            "time": time.perf_counter() - t_start,
+        }
         res.update(kkt_residuals(problem, x0, lam0))
-        return ProjectionSolution(x=x0, lam=lam0, iterations=0, linear_solves=0,
-                                  residuals=res, state={"x": x0, "backend": "none"})
+        return ProjectionSolution(
+            x=x0,
+            lam=lam0,
+            iterations=0,
+            linear_solves=0,
+            residuals=res,
+            state={"x": x0, "backend": "none"},
+        )
     t0 = time.perf_counter()
     cache = NewtonCache.reuse(problem, warm, factorization)
     fac = cache.fac
@@ -342,8 +376,7 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
         if not refine and gap_rel < refine_below and len(hist) > 1:
             (pp, dp, _), (pc, dc, _) = hist[-2], hist[-1]
             # a residual that stops decreasing (or grows) late signals inaccurate solves
-            stalled = ((dc > 1e-3 * tol and dc > 0.2 * dp)
-                       or (pc > 1e-3 * tol and pc > 0.2 * pp))
+            stalled = (dc > 1e-3 * tol and dc > 0.2 * dp) or (pc > 1e-3 * tol and pc > 0.2 * pp)
             refine = 2 if (stalled or gap_done) else 0
 
         ll = jprod(lam, lam)
@@ -365,10 +398,12 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
             status = "numerical breakdown (non-finite Newton step)"
             break
         amax = W.max_step(step[1], step[2])
-        step, amax, rc = _mehrotra_correctors(newton, rx, rz, ll, sigma * mu, step, amax, rc,
-                                              correctors, step_fraction)
-        step, amax, rc = _centrality_correctors(newton, sigma * mu, step, amax, rc,
-                                                centrality, step_fraction)
+        step, amax, rc = _mehrotra_correctors(
+            newton, rx, rz, ll, sigma * mu, step, amax, rc, correctors, step_fraction
+        )
+        step, amax, rc = _centrality_correctors(
+            newton, sigma * mu, step, amax, rc, centrality, step_fraction
+        )
         if refine:
             # only the direction actually taken is refined
             step = newton.refined(-rx, -rz, rc, step, refine)
@@ -383,10 +418,19 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
 
     lam_out = -z[1:].T.copy()
     elapsed = time.perf_counter() - t_start
-    residuals = {"primal": float(pres), "dual": float(dres), "gap": float(gap_rel),
-                 "backend": fac.backend, "binding": fac.binding, "solves": newton.solves,
-                 "time": elapsed, "time_factor": fac.time, "time_assemble": newton.t_assemble,
-                 "time_setup": t_setup, "status": status}
+    residuals = {
+        "primal": float(pres),
+        "dual": float(dres),
+        "gap": float(gap_rel),
+        "backend": fac.backend,
+        "binding": fac.binding,
+        "solves": newton.solves,
+        "time": elapsed,
+        "time_factor": fac.time,
+        "time_assemble": newton.t_assemble,
+        "time_setup": t_setup,
+        "status": status,
+    }
     if np.all(np.isfinite(x)) and np.all(np.isfinite(lam_out)):
         residuals.update(kkt_residuals(problem, x, lam_out))
     if status != "solved":
@@ -394,9 +438,21 @@ def solve_ipm(problem: ProjectionProblem, *, tol: float = 1e-10, max_iter: int =
         raise ConvergenceError(
             f"interior-point method stopped ({status}) after {iters} iterations: primal "
             f"{pres:.2e}, dual {dres:.2e}, gap {gap_rel:.2e} (tol {tol:.1e})",
-            residual=worst, iterations=iters)
-    return ProjectionSolution(x=x, lam=lam_out, iterations=iters,
-                              linear_solves=newton.factorizations, residuals=residuals,
-                              state={"x": x, "s": s.T.copy(), "z": z.T.copy(),
-                                     "backend": fac.backend, "history": hist,
-                                     "cache": cache})
+            residual=worst,
+            iterations=iters,
+        )
+    return ProjectionSolution(
+        x=x,
+        lam=lam_out,
+        iterations=iters,
+        linear_solves=newton.factorizations,
+        residuals=residuals,
+        state={
+            "x": x,
+            "s": s.T.copy(),
+            "z": z.T.copy(),
+            "backend": fac.backend,
+            "history": hist,
+            "cache": cache,
+        },
+    )

@@ -20,7 +20,7 @@ from femsand.errors import ConvergenceError
 
 # x86-64 MXCSR: flush-to-zero (results) and denormals-are-zero (inputs)
 _FTZ_DAZ = 0x8040
-_MXCSR_OFFSET = 28          # of fenv_t in glibc on x86-64
+_MXCSR_OFFSET = 28  # of fenv_t in glibc on x86-64
 _libm = None
 
 
@@ -94,8 +94,9 @@ class SPDSolver:
         CG iteration limit (``"amg"`` only).
     """
 
-    def __init__(self, A: sp.spmatrix, method: str = "auto", rtol: float = 1e-10,
-                 maxiter: int = 500):
+    def __init__(
+        self, A: sp.spmatrix, method: str = "auto", rtol: float = 1e-10, maxiter: int = 500
+    ):
         if method not in ("auto", "direct", "amg"):
             raise ValueError(f"method must be 'auto', 'direct' or 'amg', got {method!r}")
         self.A = sp.csr_matrix(A)
@@ -108,8 +109,12 @@ class SPDSolver:
         self.solves = 0
         self.krylov_iterations = 0
         if method == "direct":
-            self._lu = spla.splu(self.A.tocsc(), permc_spec="MMD_AT_PLUS_A",
-                                 diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+            self._lu = spla.splu(
+                self.A.tocsc(),
+                permc_spec="MMD_AT_PLUS_A",
+                diag_pivot_thresh=0.0,
+                options=dict(SymmetricMode=True),
+            )
         else:
             import pyamg
 
@@ -130,8 +135,9 @@ class SPDSolver:
             def cb(_):
                 count[0] += 1
 
-            x, _ = spla.cg(self.A, b, x0=x0, rtol=self.rtol, maxiter=self.maxiter,
-                           M=self._pc, callback=cb)
+            x, _ = spla.cg(
+                self.A, b, x0=x0, rtol=self.rtol, maxiter=self.maxiter, M=self._pc, callback=cb
+            )
             self.krylov_iterations += count[0]
         res = np.linalg.norm(b - self.A @ x) / bnorm
         # a direct solve is only checked for gross failure (round-off scales with cond(A))
@@ -139,5 +145,7 @@ class SPDSolver:
         if not np.isfinite(res) or res > 10 * limit:
             raise ConvergenceError(
                 f"{self.method} linear solve reached relative residual {res:.3e} "
-                f"(tolerance {limit:.1e}, n = {b.size})", residual=res)
+                f"(tolerance {limit:.1e}, n = {b.size})",
+                residual=res,
+            )
         return x

@@ -70,8 +70,10 @@ def _local_structure(problem: ProjectionProblem):
     Gy = sp.coo_matrix(problem.Gy)
     row = np.concatenate((Gx.row, Gy.row)).astype(np.int64)
     col = np.concatenate((Gx.col, Gy.col)).astype(np.int64)
-    ux, uy = np.concatenate((Gx.data, np.zeros(Gy.nnz))), np.concatenate((np.zeros(Gx.nnz),
-                                                                           Gy.data))
+    ux, uy = (
+        np.concatenate((Gx.data, np.zeros(Gy.nnz))),
+        np.concatenate((np.zeros(Gx.nnz), Gy.data)),
+    )
     keys, inv = np.unique(row * n + col, return_inverse=True)
     urow, ucol = keys // n, keys % n
     vx = np.bincount(inv, weights=ux, minlength=keys.size)
@@ -120,8 +122,8 @@ class HAssembler:
         data = np.empty(3 * ne)
         gxp, gxq, gyp, gyq = gx[:, P], gx[:, Q], gy[:, P], gy[:, Q]
         np.multiply(gxp, gxq, out=data[:ne].reshape(T, npairs))
-        np.multiply(gyp, gyq, out=data[2 * ne:].reshape(T, npairs))
-        vxy = data[ne:2 * ne].reshape(T, npairs)
+        np.multiply(gyp, gyq, out=data[2 * ne :].reshape(T, npairs))
+        vxy = data[ne : 2 * ne].reshape(T, npairs)
         np.multiply(gxp, gyq, out=vxy)
         vxy += gyp * gxq
         del gxp, gxq, gyp, gyq, vxy, gx, gy
@@ -140,7 +142,7 @@ class HAssembler:
         del cp, cq
         ukeys = np.unique(np.concatenate((keys, mkeys)))
         nnz = ukeys.size
-        idx_dtype = np.int32 if max(nnz, 3 * ne) < 2 ** 31 - 1 else np.int64
+        idx_dtype = np.int32 if max(nnz, 3 * ne) < 2**31 - 1 else np.int64
         inv_loc = np.searchsorted(ukeys, keys).astype(idx_dtype)
         del keys
         inv_m = np.searchsorted(ukeys, mkeys)
@@ -176,7 +178,7 @@ class NewtonCache:
         self.mats = (problem.M, problem.Gx, problem.Gy)
 
     @classmethod
-    def reuse(cls, problem: ProjectionProblem, warm, factorization: str) -> "NewtonCache":
+    def reuse(cls, problem: ProjectionProblem, warm, factorization: str) -> NewtonCache:
         """The cache in ``warm`` (a solution or its state) if it fits ``problem``, else a
         new one."""
         cache = warm_state(warm).get("cache")
@@ -191,9 +193,13 @@ class NewtonCache:
             if A is B:
                 continue
             A, B = sp.csr_matrix(A), sp.csr_matrix(B)
-            if (A.shape != B.shape or A.nnz != B.nnz or not np.array_equal(A.indptr, B.indptr)
-                    or not np.array_equal(A.indices, B.indices)
-                    or not np.array_equal(A.data, B.data)):
+            if (
+                A.shape != B.shape
+                or A.nnz != B.nnz
+                or not np.array_equal(A.indptr, B.indptr)
+                or not np.array_equal(A.indices, B.indices)
+                or not np.array_equal(A.data, B.data)
+            ):
                 return False
         return True
 
@@ -213,14 +219,18 @@ class Factor:
 
     def __init__(self, backend: str = "auto"):
         if backend not in ("auto", "cholmod", "superlu") + CHOLMOD_BINDINGS:
-            raise ValueError(f"unknown factorisation backend {backend!r}; expected 'auto', "
-                             f"'cholmod', 'cvxopt', 'scikit-sparse' or 'superlu'")
+            raise ValueError(
+                f"unknown factorisation backend {backend!r}; expected 'auto', "
+                f"'cholmod', 'cvxopt', 'scikit-sparse' or 'superlu'"
+            )
         binding = None
         if backend in ("auto", "cholmod"):
             binding = cholmod_binding()
             if binding is None and backend == "cholmod":
-                raise ImportError("no CHOLMOD binding imports: install cvxopt "
-                                  "(pip install cvxopt) or scikit-sparse")
+                raise ImportError(
+                    "no CHOLMOD binding imports: install cvxopt "
+                    "(pip install cvxopt) or scikit-sparse"
+                )
         elif backend in CHOLMOD_BINDINGS:
             if not _binding_available(backend):
                 raise ImportError(f"the CHOLMOD binding {backend!r} does not import")
@@ -229,7 +239,7 @@ class Factor:
         self.backend = "superlu" if binding is None else "cholmod"
         self.lower = binding is not None
         self._f = None
-        self._cvx = None       # cvxopt: the spmatrix of the pattern and its diagonal slots
+        self._cvx = None  # cvxopt: the spmatrix of the pattern and its diagonal slots
         self.time = 0.0
 
     def __getstate__(self):
@@ -247,15 +257,21 @@ class Factor:
                 self._factor_cvxopt(H, shift)
             elif self.binding == "scikit-sparse":
                 from sksparse import cholmod
+
                 if self._f is None:
                     self._f = cholmod.analyze(H, mode="supernodal", ordering_method="metis")
                 self._f.cholesky_inplace(H, beta=shift)
             else:
                 from scipy.sparse.linalg import splu
+
                 if shift:
                     H = H + shift * sp.eye(H.shape[0], format="csc")
-                self._f = splu(H, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                               options=dict(SymmetricMode=True))
+                self._f = splu(
+                    H,
+                    permc_spec="MMD_AT_PLUS_A",
+                    diag_pivot_thresh=0.0,
+                    options=dict(SymmetricMode=True),
+                )
         self.time += time.perf_counter() - t0
 
     def _factor_cvxopt(self, H, shift):
@@ -263,12 +279,17 @@ class Factor:
         # order, so its values are copied straight into the spmatrix of the pattern
         import cvxopt
         from cvxopt import cholmod
+
         if self._cvx is None:
             n = H.shape[0]
             cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(H.indptr))
             rows = H.indices.astype(np.int64)
-            S = cvxopt.spmatrix(cvxopt.matrix(np.asarray(H.data, dtype=float)),
-                                cvxopt.matrix(rows), cvxopt.matrix(cols), (n, n))
+            S = cvxopt.spmatrix(
+                cvxopt.matrix(np.asarray(H.data, dtype=float)),
+                cvxopt.matrix(rows),
+                cvxopt.matrix(cols),
+                (n, n),
+            )
             self._cvx = (S, np.flatnonzero(rows == cols))
             cholmod.options["supernodal"] = 2
             self._f = cholmod.symbolic(S, uplo="L")
@@ -281,7 +302,8 @@ class Factor:
             cholmod.numeric(S, self._f)
         except ArithmeticError as exc:
             raise np.linalg.LinAlgError(
-                f"CHOLMOD: matrix not positive definite at column {exc.args[0]}") from exc
+                f"CHOLMOD: matrix not positive definite at column {exc.args[0]}"
+            ) from exc
 
     def solve(self, rhs):
         t0 = time.perf_counter()
@@ -289,6 +311,7 @@ class Factor:
             if self.binding == "cvxopt":
                 import cvxopt
                 from cvxopt import cholmod
+
                 B = cvxopt.matrix(np.array(rhs, dtype=float, order="F"))
                 cholmod.solve(self._f, B)
                 out = np.array(B).reshape(np.shape(rhs))

@@ -87,8 +87,12 @@ class ProjectionProblem:
 
     def stationarity_residual(self, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """``M x - b + G^T A lam``: zero at a KKT point."""
-        return (self.M @ x - self.b + self.Gx.T @ (self.area * lam[:, 0])
-                + self.Gy.T @ (self.area * lam[:, 1]))
+        return (
+            self.M @ x
+            - self.b
+            + self.Gx.T @ (self.area * lam[:, 0])
+            + self.Gy.T @ (self.area * lam[:, 1])
+        )
 
 
 def warm_state(warm) -> dict:
@@ -142,9 +146,11 @@ def kkt_residuals(problem: ProjectionProblem, x: np.ndarray, lam: np.ndarray) ->
     # complementarity: area-weighted mu_T (k_T - |g_T|), relative to sum area mu k
     comp_scale = max(float(np.sum(problem.area * mu * problem.k)), 1e-300)
     comp = float(abs(np.sum(problem.area * mu * (problem.k - gn)))) / comp_scale
-    return {"stationarity": float(np.linalg.norm(r) / scale),
-            "slope_violation": max(viol, 0.0),
-            "complementarity": comp}
+    return {
+        "stationarity": float(np.linalg.norm(r) / scale),
+        "slope_violation": max(viol, 0.0),
+        "complementarity": comp,
+    }
 
 
 def check_problem(problem: ProjectionProblem) -> None:

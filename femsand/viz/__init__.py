@@ -48,5 +48,15 @@ from femsand.viz.snapshots import Snapshot, load_series, load_snapshot
 from femsand.viz.style import COLOR_BY, PROFILE_FIELDS
 from femsand.viz.surface import animate, plot_surface
 
-__all__ = ["COLOR_BY", "PROFILE_FIELDS", "plot_surface", "plot_profile", "plot_history",
-           "animate", "render", "load_snapshot", "load_series", "Snapshot"]
+__all__ = [
+    "COLOR_BY",
+    "PROFILE_FIELDS",
+    "plot_surface",
+    "plot_profile",
+    "plot_history",
+    "animate",
+    "render",
+    "load_snapshot",
+    "load_series",
+    "Snapshot",
+]

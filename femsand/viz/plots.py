@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import inspect
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
 from femsand.errors import InputError
-from femsand.viz.snapshots import Snapshot, _as_path, _is_result, _p1_integral, load_series, load_snapshot
+from femsand.viz.snapshots import (
+    Snapshot,
+    _as_path,
+    _is_result,
+    _p1_integral,
+    load_series,
+    load_snapshot,
+)
 from femsand.viz.style import PROFILE_FIELDS, _import, _new_figure, _save_figure
 from femsand.viz.surface import _label, _time_text
 
@@ -22,8 +29,10 @@ def _select_times(source, times, time_index: int) -> list[Snapshot]:
     if _is_result(source):
         out = getattr(source, "output", None)
         if not (out and Path(out).is_file()):
-            raise InputError("times=...: a result object holds only its final state; run "
-                             "with output=... or pass the .pvd")
+            raise InputError(
+                "times=...: a result object holds only its final state; run "
+                "with output=... or pass the .pvd"
+            )
         source = out
     series = load_series(source)
     if isinstance(times, str):
@@ -49,13 +58,26 @@ def _takes_time(fn: Callable) -> bool:
     except (TypeError, ValueError):
         return False
     pos = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-    return any(p.kind == p.VAR_POSITIONAL for p in params) or \
-        len([p for p in pos if p.default is p.empty]) >= 3
+    return (
+        any(p.kind == p.VAR_POSITIONAL for p in params)
+        or len([p for p in pos if p.default is p.empty]) >= 3
+    )
 
 
-def plot_profile(source, start, end, png=None, *, n: int = 400,
-                 fields: Sequence[str] = ("h", "support"), exact: Callable | None = None,
-                 ax=None, times=None, time_index: int = -1, title: str | None = None):
+def plot_profile(
+    source,
+    start,
+    end,
+    png=None,
+    *,
+    n: int = 400,
+    fields: Sequence[str] = ("h", "support"),
+    exact: Callable | None = None,
+    ax=None,
+    times=None,
+    time_index: int = -1,
+    title: str | None = None,
+):
     """Fields along the segment ``start -> end``, interpolated on the P1 mesh.
 
     Nodal fields are interpolated linearly (barycentric weights in the triangle
@@ -107,8 +129,10 @@ def plot_profile(source, start, end, png=None, *, n: int = 400,
     fields = [fields] if isinstance(fields, str) else list(fields)
     for f in fields:
         if f not in PROFILE_FIELDS:
-            raise InputError(f"unknown profile field {f!r}; choose from "
-                             + ", ".join(repr(c) for c in PROFILE_FIELDS))
+            raise InputError(
+                f"unknown profile field {f!r}; choose from "
+                + ", ".join(repr(c) for c in PROFILE_FIELDS)
+            )
     if int(n) < 2:
         raise InputError(f"n must be at least 2, got {n!r}")
     a, b = np.asarray(start, float).reshape(2), np.asarray(end, float).reshape(2)
@@ -153,7 +177,7 @@ def plot_profile(source, start, end, png=None, *, n: int = 400,
     import matplotlib as mpl
 
     multi = len(snaps) > 1
-    many = len(snaps) > 5          # a colour bar of time instead of one legend entry each
+    many = len(snaps) > 5  # a colour bar of time instead of one legend entry each
     stamps = [s.time for s in snaps]
     timed = multi and all(t is not None for t in stamps)
     cmap = mpl.colormaps["viridis"]
@@ -179,31 +203,48 @@ def plot_profile(source, start, end, png=None, *, n: int = 400,
             if not multi:
                 label = _label(f, tex=True)
             elif many or f != "h":
-                label = (_label(f, tex=True) + (" (colour: time)" if timed else "")
-                         if snap is last else None)
+                label = (
+                    _label(f, tex=True) + (" (colour: time)" if timed else "")
+                    if snap is last
+                    else None
+                )
             else:
-                label = _label(f, tex=True) + (f", {_time_text(snap)}" if snap.time is not None
-                                               else "")
-            ax.plot(dist, sample(snap, f), styles[f], lw=1.8, label=label,
-                    color=color if multi else single_colors[f])
+                label = _label(f, tex=True) + (
+                    f", {_time_text(snap)}" if snap.time is not None else ""
+                )
+            ax.plot(
+                dist,
+                sample(snap, f),
+                styles[f],
+                lw=1.8,
+                label=label,
+                color=color if multi else single_colors[f],
+            )
         if exact is not None:
             x, y = xy[:, 0], xy[:, 1]
             if _takes_time(exact):
                 if snap.time is None:
-                    raise InputError("exact(x, y, t) needs the time of the step, which "
-                                     "this source does not have")
+                    raise InputError(
+                        "exact(x, y, t) needs the time of the step, which this source does not have"
+                    )
                 ex = exact(x, y, snap.time)
             else:
                 ex = exact(x, y) if snap is last else None
             if ex is not None:
-                ax.plot(dist, np.broadcast_to(np.asarray(ex, float), dist.shape), "--",
-                        color="black", lw=0.9, label="exact" if snap is last else None)
+                ax.plot(
+                    dist,
+                    np.broadcast_to(np.asarray(ex, float), dist.shape),
+                    "--",
+                    color="black",
+                    lw=0.9,
+                    label="exact" if snap is last else None,
+                )
     ax.set_xlabel(f"distance along ({a[0]:.3g}, {a[1]:.3g}) → ({b[0]:.3g}, {b[1]:.3g})")
     ax.set_ylabel("height" if nodal or "support" in fields else "")
     ax.set_xlim(0.0, length)
     if "support" in fields and last._has("support"):
         ax.autoscale_view()
-        ax.set_ylim(lo, ax.get_ylim()[1])   # the ground band starts at the frame
+        ax.set_ylim(lo, ax.get_ylim()[1])  # the ground band starts at the frame
     ax.grid(True, alpha=0.3)
     handles, labels = ax.get_legend_handles_labels()
     if secondary:
@@ -212,10 +253,16 @@ def plot_profile(source, start, end, png=None, *, n: int = 400,
         for snap, color in zip(snaps, colors):
             for j, f in enumerate(secondary):
                 where = snap.field(f)[1]
-                ax2.plot(dist, sample(snap, f), linestyle=dashes[j % 3], lw=1.5,
-                         color=color if multi else f"C{j + 2}",
-                         label=_label(f, where, tex=True) + (" (right axis)" if ax2 is not ax
-                                                           else "") if snap is last else None)
+                ax2.plot(
+                    dist,
+                    sample(snap, f),
+                    linestyle=dashes[j % 3],
+                    lw=1.5,
+                    color=color if multi else f"C{j + 2}",
+                    label=_label(f, where, tex=True) + (" (right axis)" if ax2 is not ax else "")
+                    if snap is last
+                    else None,
+                )
         ax2.set_ylabel(", ".join(_label(f, last.field(f)[1], tex=True) for f in secondary))
         if ax2 is not ax:
             h2, l2 = ax2.get_legend_handles_labels()
@@ -224,14 +271,19 @@ def plot_profile(source, start, end, png=None, *, n: int = 400,
         ax.legend(handles, labels, loc="best", fontsize="small", framealpha=0.85)
     if multi and many and norm is not None:
         # the curves use the colour map up to 0.92 (its last yellow is hard to see)
-        sm = mpl.cm.ScalarMappable(norm=norm, cmap=mpl.colors.ListedColormap(
-            cmap(np.linspace(0.0, 0.92, 256))))
-        fig.colorbar(sm, ax=[ax] if not secondary else [ax, ax2], label="time t",
-                     pad=0.02, fraction=0.05)
+        sm = mpl.cm.ScalarMappable(
+            norm=norm, cmap=mpl.colors.ListedColormap(cmap(np.linspace(0.0, 0.92, 256)))
+        )
+        fig.colorbar(
+            sm, ax=[ax] if not secondary else [ax, ax2], label="time t", pad=0.02, fraction=0.05
+        )
     if title is None:
         if multi:
-            title = (f"profiles at {len(snaps)} times, {_time_text(snaps[0])} to "
-                     f"{_time_text(last)}") if timed else f"profiles of {len(snaps)} steps"
+            title = (
+                (f"profiles at {len(snaps)} times, {_time_text(snaps[0])} to {_time_text(last)}")
+                if timed
+                else f"profiles of {len(snaps)} steps"
+            )
         else:
             title = "profile" + (f" at {_time_text(last)}" if last.time is not None else "")
     if title:
@@ -244,10 +296,14 @@ def plot_profile(source, start, end, png=None, *, n: int = 400,
 def _history_of(source) -> dict:
     """times / volume / inflow / outflow of a result, or volumes read from a series."""
     if _is_result(source) or (hasattr(source, "times") and hasattr(source, "volume")):
-        if (getattr(source, "volume", None) is not None
-                and getattr(source, "times", None) is not None):
-            out = {"times": np.asarray(source.times, float),
-                   "volume": np.asarray(source.volume, float)}
+        if (
+            getattr(source, "volume", None) is not None
+            and getattr(source, "times", None) is not None
+        ):
+            out = {
+                "times": np.asarray(source.times, float),
+                "volume": np.asarray(source.volume, float),
+            }
             for k in ("inflow", "outflow"):
                 v = getattr(source, k, None)
                 if v is not None:
@@ -269,8 +325,7 @@ def _history_of(source) -> dict:
         thick, _ = snap.field("thickness") if snap._has("thickness") else snap.field("h")
         times.append(i if t is None else t)
         volume.append(_p1_integral(snap.points, snap.triangles, thick))
-    return {"times": np.asarray(times, float), "volume": np.asarray(volume),
-            "from_series": True}
+    return {"times": np.asarray(times, float), "volume": np.asarray(volume), "from_series": True}
 
 
 def plot_history(source, png=None, *, balance: bool = True, title: str | None = None):
@@ -301,11 +356,17 @@ def plot_history(source, png=None, *, balance: bool = True, title: str | None = 
     hist = _history_of(source)
     mpl = _import("matplotlib", "plot_history")
     import matplotlib.ticker  # noqa: F401
+
     t, vol = hist["times"], hist["volume"]
     inflow, outflow = hist.get("inflow"), hist.get("outflow")
     lower = balance and inflow is not None
-    fig, axes = _new_figure(png, (7.0, 5.2 if lower else 4.0), nrows=2 if lower else 1,
-                            sharex=True, **({"height_ratios": [3, 1]} if lower else {}))
+    fig, axes = _new_figure(
+        png,
+        (7.0, 5.2 if lower else 4.0),
+        nrows=2 if lower else 1,
+        sharex=True,
+        **({"height_ratios": [3, 1]} if lower else {}),
+    )
     ax = axes[0]
     ax.plot(t, vol, "-", color="C0", lw=2, label="volume  $\\int (h - h_0)$")
     if inflow is not None:
@@ -314,18 +375,34 @@ def plot_history(source, png=None, *, balance: bool = True, title: str | None = 
         ax.plot(t, outflow, ":", color="C3", lw=1.8, label="outflow (cumulative)")
     stored = hist.get("stored", vol)
     if "stored" in hist:
-        ax.plot(t, stored, "-", color="C1", lw=1.2,
-                label="volume + $\\lambda \\int m$ (with rolling layer)")
+        ax.plot(
+            t,
+            stored,
+            "-",
+            color="C1",
+            lw=1.2,
+            label="volume + $\\lambda \\int m$ (with rolling layer)",
+        )
     if inflow is not None and outflow is not None:
         every = max(1, len(t) // 25)
-        ax.plot(t[::every], (inflow - outflow)[::every], "o", mfc="none",
-                color="C1" if "stored" in hist else "C0", ms=5, label="inflow - outflow")
+        ax.plot(
+            t[::every],
+            (inflow - outflow)[::every],
+            "o",
+            mfc="none",
+            color="C1" if "stored" in hist else "C0",
+            ms=5,
+            label="inflow - outflow",
+        )
     ax.set_ylabel("volume")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper left", fontsize="small")
     if title is None:
-        title = "mass balance" if inflow is not None else \
-            "pile volume" + (" (from the VTK series)" if hist.get("from_series") else "")
+        title = (
+            "mass balance"
+            if inflow is not None
+            else "pile volume" + (" (from the VTK series)" if hist.get("from_series") else "")
+        )
     ax.set_title(title)
     if lower:
         out = outflow if outflow is not None else np.zeros_like(vol)
@@ -337,10 +414,17 @@ def plot_history(source, png=None, *, balance: bool = True, title: str | None = 
             axb.semilogy(t[ok], err[ok], ".-", color="k", lw=1)
             lo, hi = np.log10(err[ok].min()), np.log10(err[ok].max())
             lo, hi = np.floor(lo), max(np.ceil(hi), np.floor(lo) + 1)
-            axb.set_ylim(10.0 ** lo, 10.0 ** hi)  # whole decades: labelled major ticks
+            axb.set_ylim(10.0**lo, 10.0**hi)  # whole decades: labelled major ticks
         else:
-            axb.text(0.5, 0.5, "exact to round-off", transform=axb.transAxes,
-                     ha="center", va="center", color="0.4")
+            axb.text(
+                0.5,
+                0.5,
+                "exact to round-off",
+                transform=axb.transAxes,
+                ha="center",
+                va="center",
+                color="0.4",
+            )
         axb.yaxis.set_minor_formatter(mpl.ticker.NullFormatter())
         axb.set_ylabel("balance error")
         axb.grid(True, alpha=0.3, which="both")

@@ -4,15 +4,22 @@ from __future__ import annotations
 
 from pathlib import Path
 
-
 from femsand.errors import InputError
 from femsand.viz.snapshots import _as_path
 from femsand.viz.surface import _check_color_by, animate, plot_surface
 
 
 # ---------------------------------------------------------------------- command line
-def render(source, png=None, *, gif=None, color_by: str = "h", time_index: int = -1,
-           warp: float | str = 1.0, fps: float = 8) -> list[Path]:
+def render(
+    source,
+    png=None,
+    *,
+    gif=None,
+    color_by: str = "h",
+    time_index: int = -1,
+    warp: float | str = 1.0,
+    fps: float = 8,
+) -> list[Path]:
     """What ``femsand render RUN.pvd --png out.png [--gif out.gif] [--color-by F]`` does.
 
     Parameters
@@ -57,8 +64,7 @@ def render(source, png=None, *, gif=None, color_by: str = "h", time_index: int =
         raise InputError(f"an animation needs a .pvd series, got {path}")
     written = []
     if png is not None:
-        written.append(plot_surface(path, png, color_by=color_by, time_index=time_index,
-                                    warp=warp))
+        written.append(plot_surface(path, png, color_by=color_by, time_index=time_index, warp=warp))
     if gif is not None:
         written.append(animate(path, gif, color_by=color_by, fps=fps, warp=warp))
     return written

@@ -4,9 +4,10 @@ a PVD series or one VTU file."""
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -120,8 +121,9 @@ def _p1_slope(p: np.ndarray, t: np.ndarray, h: np.ndarray) -> np.ndarray:
 def _p1_integral(p: np.ndarray, t: np.ndarray, f: np.ndarray) -> float:
     """Integral of the P1 interpolant of nodal values ``f``."""
     a, b, c = (p[t[:, i]] for i in range(3))
-    area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
-                        - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    area = 0.5 * np.abs(
+        (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    )
     return float((area * f[t].mean(axis=1)).sum())
 
 
@@ -135,8 +137,9 @@ def _mesh_of(obj):
     if mesh is None:
         mesh = getattr(obj, "mesh", None)
     if mesh is None:
-        raise InputError(f"{type(obj).__name__} has no mesh: expected .domain.mesh "
-                         "(a femsand.Domain) or .mesh")
+        raise InputError(
+            f"{type(obj).__name__} has no mesh: expected .domain.mesh (a femsand.Domain) or .mesh"
+        )
     return mesh
 
 
@@ -174,8 +177,7 @@ def _from_result(res) -> Snapshot:
         time = float(np.asarray(times)[-1])
     else:
         time = getattr(res, "t", None)
-    return Snapshot(p, t, pd, cd, None if time is None else float(time),
-                    name=type(res).__name__)
+    return Snapshot(p, t, pd, cd, None if time is None else float(time), name=type(res).__name__)
 
 
 def _read_vtu(path: Path, time: float | None = None) -> Snapshot:
@@ -217,6 +219,7 @@ def _vtu_time(path: Path) -> float | None:
         return None
     try:
         from femsand.io.vtk import read_pvd
+
         for t, f in read_pvd(pvd):
             if Path(f).resolve() == path.resolve():
                 return t
@@ -233,8 +236,9 @@ def _as_path(source) -> Path | None:
         if path.is_dir():
             pvd = path.with_suffix(".pvd")
             if not pvd.is_file():
-                raise FileNotFoundError(f"{path} is a folder and there is no series "
-                                        f"collection {pvd} next to it")
+                raise FileNotFoundError(
+                    f"{path} is a folder and there is no series collection {pvd} next to it"
+                )
             path = pvd
         return path
     return None
@@ -261,8 +265,10 @@ def load_series(source) -> list[tuple[float, Callable[[], Snapshot]]]:
     path = _as_path(source)
     if path is None:
         if not _is_result(source):
-            raise InputError(f"cannot plot a {type(source).__name__}: expected a result "
-                             "object (.domain and .h), a .pvd or a .vtu path")
+            raise InputError(
+                f"cannot plot a {type(source).__name__}: expected a result "
+                "object (.domain and .h), a .pvd or a .vtu path"
+            )
         out = getattr(source, "output", None)
         if out and Path(out).is_file():
             return load_series(out)
@@ -303,8 +309,10 @@ def load_snapshot(source, time_index: int = -1) -> Snapshot:
             n = len(getattr(source, "times", [0]))
             if n and _pick(n, time_index) == n - 1:
                 return _from_result(source)
-            raise InputError(f"time_index={time_index}: a result object holds only its final "
-                             "state; run with output=... to keep the others, or pass the .pvd")
+            raise InputError(
+                f"time_index={time_index}: a result object holds only its final "
+                "state; run with output=... to keep the others, or pass the .pvd"
+            )
         source = out
     series = load_series(source)
     return series[_pick(len(series), time_index)][1]()

@@ -7,9 +7,6 @@ import os
 import sys
 from pathlib import Path
 
-
-
-
 #: Fields a 3D picture can be coloured by.
 COLOR_BY = ("h", "thickness", "flux", "m", "slope")
 
@@ -32,7 +29,6 @@ _STYLE = {
 _EXTRA = "pip install 'femsand[plot]'"
 
 
-
 # ---------------------------------------------------------------------- optional imports
 def _import(module: str, what: str):
     """Import an optional plotting dependency or raise an ImportError naming the extra."""
@@ -42,14 +38,17 @@ def _import(module: str, what: str):
         return importlib.import_module(module)
     except ImportError as exc:
         name = module.split(".")[0]
-        raise ImportError(f"{what} needs the optional package {name!r}, which is not "
-                          f"installed: {_EXTRA} (or pip install {name})") from exc
+        raise ImportError(
+            f"{what} needs the optional package {name!r}, which is not "
+            f"installed: {_EXTRA} (or pip install {name})"
+        ) from exc
 
 
 def _pyvista(what: str):
     """pyvista, set up for off-screen rendering."""
-    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
-                                                 or os.environ.get("WAYLAND_DISPLAY")):
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
         # headless: VTK >= 9.4 wheels fall back from X to EGL by themselves, after a
         # "bad X server connection" warning; ask for EGL directly (never overrides a choice)
         os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
@@ -64,12 +63,15 @@ def _new_figure(png, figsize, nrows=1, **kw):
     _import("matplotlib", "plotting")
     if png is not None:
         from matplotlib.figure import Figure
+
         fig = Figure(figsize=figsize, layout="constrained")
         axes = fig.subplots(nrows, 1, squeeze=False, **kw)[:, 0]
     else:
         import matplotlib.pyplot as plt
-        fig, axes = plt.subplots(nrows, 1, figsize=figsize, squeeze=False,
-                                 layout="constrained", **kw)
+
+        fig, axes = plt.subplots(
+            nrows, 1, figsize=figsize, squeeze=False, layout="constrained", **kw
+        )
         axes = axes[:, 0]
     return fig, axes
 

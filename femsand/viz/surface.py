@@ -3,21 +3,22 @@ GIF / MP4 animations of a series."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from femsand.errors import InputError
 from femsand.viz.snapshots import Snapshot, _as_path, _is_result, load_series, load_snapshot
-from femsand.viz.style import COLOR_BY, _STYLE, _import, _pyvista
+from femsand.viz.style import _STYLE, COLOR_BY, _import, _pyvista
 
 
 # ---------------------------------------------------------------------- 3D rendering
 def _check_color_by(color_by: str) -> None:
     if color_by not in COLOR_BY:
-        raise InputError(f"unknown color_by {color_by!r}; choose one of "
-                         + ", ".join(repr(c) for c in COLOR_BY))
+        raise InputError(
+            f"unknown color_by {color_by!r}; choose one of " + ", ".join(repr(c) for c in COLOR_BY)
+        )
 
 
 def _check_window(window_size) -> tuple[int, int]:
@@ -83,8 +84,9 @@ def _label(name: str, where: str = "point", tex: bool = False) -> str:
     return _STYLE[name][1 if tex else 0]
 
 
-def _robust_clim(name: str, values: Sequence[np.ndarray]
-                 ) -> tuple[tuple[float, float], float | None]:
+def _robust_clim(
+    name: str, values: Sequence[np.ndarray]
+) -> tuple[tuple[float, float], float | None]:
     """Colour range of a field over one or several states, and the true maximum when
     the range is cut.
 
@@ -117,10 +119,21 @@ class _Scene:
     #: (the scalar bar is on the right, the title at the top, a note at the bottom)
     BOX = (0.02, 0.83, 0.07, 0.88)
 
-    def __init__(self, pv, color_by: str, warp: float, window_size, show_edges: bool,
-                 clim: tuple[float, float], fit_points: np.ndarray, camera, where: str,
-                 cmax: float | None = None, wall_top: float | None = None,
-                 azimuth: float = -35.0):
+    def __init__(
+        self,
+        pv,
+        color_by: str,
+        warp: float,
+        window_size,
+        show_edges: bool,
+        clim: tuple[float, float],
+        fit_points: np.ndarray,
+        camera,
+        where: str,
+        cmax: float | None = None,
+        wall_top: float | None = None,
+        azimuth: float = -35.0,
+    ):
         self.pv, self.color_by, self.warp = pv, color_by, warp
         self.show_edges, self.clim, self.where, self.cmax = show_edges, clim, where, cmax
         self.wall_top = wall_top
@@ -144,16 +157,20 @@ class _Scene:
             d, up = np.array([0.0, 0.0, 1.0]), (0.0, 1.0, 0.0)
             pl.enable_parallel_projection()  # a map: no perspective
         elif isinstance(camera, str):
-            raise InputError(f"unknown camera {camera!r}; use None or 'oblique', 'top', "
-                             "(azimuth, elevation) in degrees, or a pyvista camera position")
+            raise InputError(
+                f"unknown camera {camera!r}; use None or 'oblique', 'top', "
+                "(azimuth, elevation) in degrees, or a pyvista camera position"
+            )
         elif np.ndim(camera) == 1 and len(camera) == 2:
             d = _view_direction(*(float(v) for v in camera))
         else:
             try:
                 pl.camera_position = camera
             except Exception as exc:  # noqa: BLE001
-                raise InputError(f"camera {camera!r} is not a pyvista camera position "
-                                 "[position, focal_point, view_up]") from exc
+                raise InputError(
+                    f"camera {camera!r} is not a pyvista camera position "
+                    "[position, focal_point, view_up]"
+                ) from exc
             return
         pl.camera_position = [tuple(c + 3.0 * size * d), tuple(c), up]
         pl.reset_camera(bounds=(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]))
@@ -201,26 +218,63 @@ class _Scene:
         faces = np.hstack((np.full((len(snap.triangles), 1), 3), snap.triangles)).ravel()
         surf = pv.PolyData(pts, faces)
         (surf.cell_data if where == "cell" else surf.point_data)[label] = values
-        bar = dict(title=label + "\n", vertical=True, n_labels=5, fmt="%.3g", color="black",
-                   position_x=0.86, position_y=0.2, width=0.035, height=0.6,
-                   title_font_size=int(self.font * 1.05), label_font_size=self.font,
-                   bold=False, font_family="arial")
-        pl.add_mesh(surf, scalars=label, cmap=cmap, clim=self.clim, name="pile", render=False,
-                    preference=where, smooth_shading=True,
-                    show_edges=self.show_edges, edge_color="#404040", line_width=0.5,
-                    ambient=0.2, diffuse=0.8, specular=0.0, scalar_bar_args=bar)
+        bar = dict(
+            title=label + "\n",
+            vertical=True,
+            n_labels=5,
+            fmt="%.3g",
+            color="black",
+            position_x=0.86,
+            position_y=0.2,
+            width=0.035,
+            height=0.6,
+            title_font_size=int(self.font * 1.05),
+            label_font_size=self.font,
+            bold=False,
+            font_family="arial",
+        )
+        pl.add_mesh(
+            surf,
+            scalars=label,
+            cmap=cmap,
+            clim=self.clim,
+            name="pile",
+            render=False,
+            preference=where,
+            smooth_shading=True,
+            show_edges=self.show_edges,
+            edge_color="#404040",
+            line_width=0.5,
+            ambient=0.2,
+            diffuse=0.8,
+            specular=0.0,
+            scalar_bar_args=bar,
+        )
         self._draw_boundary(snap)
         if title:
             # VTK text is about 1.05 font sizes per character wide: shrink long titles
             size = min(self.font * 1.1, 0.92 * self.size[0] / (1.05 * max(len(title), 1)))
-            pl.add_text(title, position="upper_edge", font_size=max(6, int(size)),
-                        color="black", name="title", render=False)
+            pl.add_text(
+                title,
+                position="upper_edge",
+                font_size=max(6, int(size)),
+                color="black",
+                name="title",
+                render=False,
+            )
         if self.cmax is not None:
             info = (info + "\n" if info else "") + (
-                f"colour range cut at the 99th percentile (max {self.cmax:.3g})")
+                f"colour range cut at the 99th percentile (max {self.cmax:.3g})"
+            )
         if info:
-            pl.add_text(info, position="lower_left", font_size=int(self.font * 0.75),
-                        color="#606060", name="info", render=False)
+            pl.add_text(
+                info,
+                position="lower_left",
+                font_size=int(self.font * 0.75),
+                color="#606060",
+                name="info",
+                render=False,
+            )
 
     def _draw_boundary(self, snap: Snapshot) -> None:
         """Outline of the domain at the support; walls as translucent grey panels."""
@@ -236,8 +290,13 @@ class _Scene:
         tags = snap.point_data.get("boundary")
         if tags is not None:
             wall = (np.asarray(tags).astype(int)[edges] == 2).any(axis=1)
-        pl.add_mesh(_lines(pv, pts, edges[~wall]) if (~wall).any() else pv.PolyData(),
-                    color="#202020", line_width=2, name="outline", render=False)
+        pl.add_mesh(
+            _lines(pv, pts, edges[~wall]) if (~wall).any() else pv.PolyData(),
+            color="#202020",
+            line_width=2,
+            name="outline",
+            render=False,
+        )
         if not wall.any():
             pl.remove_actor(["walls", "walltop"], render=False)
             return
@@ -247,12 +306,24 @@ class _Scene:
         n = len(pts)
         up = pts.copy()
         up[:, 2] = top
-        quads = np.column_stack((np.full(len(we), 4), we[:, 0], we[:, 1],
-                                 we[:, 1] + n, we[:, 0] + n)).ravel()
-        pl.add_mesh(pv.PolyData(np.vstack((pts, up)), quads), color="#8d99a6", opacity=0.28,
-                    name="walls", lighting=False, render=False)
-        pl.add_mesh(_lines(pv, np.vstack((pts, up)), np.vstack((we, we + n))),
-                    color="#5d6875", line_width=1.5, name="walltop", render=False)
+        quads = np.column_stack(
+            (np.full(len(we), 4), we[:, 0], we[:, 1], we[:, 1] + n, we[:, 0] + n)
+        ).ravel()
+        pl.add_mesh(
+            pv.PolyData(np.vstack((pts, up)), quads),
+            color="#8d99a6",
+            opacity=0.28,
+            name="walls",
+            lighting=False,
+            render=False,
+        )
+        pl.add_mesh(
+            _lines(pv, np.vstack((pts, up)), np.vstack((we, we + n))),
+            color="#5d6875",
+            line_width=1.5,
+            name="walltop",
+            render=False,
+        )
 
     def image(self, png=None) -> np.ndarray:
         kw = {"filename": str(png)} if png is not None else {}
@@ -306,9 +377,19 @@ def _info_line(snap: Snapshot, warp: float) -> str:
     return s + ("" if warp == 1 else f"; vertical scale x {warp:.3g}")
 
 
-def plot_surface(source, png=None, *, color_by: str = "h", warp: float | str = 1.0,
-                 time_index: int = -1, window_size=(1200, 900), show_edges: bool = False,
-                 camera=None, title: str | None = None, clim=None):
+def plot_surface(
+    source,
+    png=None,
+    *,
+    color_by: str = "h",
+    warp: float | str = 1.0,
+    time_index: int = -1,
+    window_size=(1200, 900),
+    show_edges: bool = False,
+    camera=None,
+    title: str | None = None,
+    clim=None,
+):
     """Render the pile as a warped 3D surface ``z = warp * h`` coloured by a field.
 
     Rendered off screen with pyvista: an oblique view, a scalar bar titled with the
@@ -372,12 +453,25 @@ def plot_surface(source, png=None, *, color_by: str = "h", warp: float | str = 1
         clim, cmax = _robust_clim(color_by, [values])
     else:
         clim = (float(clim[0]), float(clim[1]))
-    scene = _Scene(pv, color_by, warp, window_size, show_edges, clim,
-                   _fit_points([snap], warp), camera, where, cmax=cmax,
-                   azimuth=_default_azimuth(snap))
+    scene = _Scene(
+        pv,
+        color_by,
+        warp,
+        window_size,
+        show_edges,
+        clim,
+        _fit_points([snap], warp),
+        camera,
+        where,
+        cmax=cmax,
+        azimuth=_default_azimuth(snap),
+    )
     try:
-        scene.draw(snap, _default_title(color_by, snap, where) if title is None else title,
-                   _info_line(snap, warp))
+        scene.draw(
+            snap,
+            _default_title(color_by, snap, where) if title is None else title,
+            _info_line(snap, warp),
+        )
         if png is not None:
             png = Path(png)
             png.parent.mkdir(parents=True, exist_ok=True)
@@ -388,9 +482,19 @@ def plot_surface(source, png=None, *, color_by: str = "h", warp: float | str = 1
         scene.close()
 
 
-def animate(pvd, gif_path, *, color_by: str = "h", fps: float = 8, warp: float | str = 1.0,
-            window_size=(960, 720), camera=None, title: str | None = None,
-            show_edges: bool = False, every: int = 1):
+def animate(
+    pvd,
+    gif_path,
+    *,
+    color_by: str = "h",
+    fps: float = 8,
+    warp: float | str = 1.0,
+    window_size=(960, 720),
+    camera=None,
+    title: str | None = None,
+    show_edges: bool = False,
+    every: int = 1,
+):
     """Render every step of a PVD series into a GIF (or MP4).
 
     The camera and the colour range are fixed over the whole series, so the pile is
@@ -457,9 +561,20 @@ def animate(pvd, gif_path, *, color_by: str = "h", fps: float = 8, warp: float |
     where = fields[-1][1]
     clim, cmax = _robust_clim(color_by, [v for v, _ in fields])
     fit = _fit_points(snaps, warp)
-    scene = _Scene(pv, color_by, warp, window_size, show_edges, clim, fit, camera, where,
-                   cmax=cmax, wall_top=float(fit[:, 2].max()),
-                   azimuth=_default_azimuth(snaps[-1]))
+    scene = _Scene(
+        pv,
+        color_by,
+        warp,
+        window_size,
+        show_edges,
+        clim,
+        fit,
+        camera,
+        where,
+        cmax=cmax,
+        wall_top=float(fit[:, 2].max()),
+        azimuth=_default_azimuth(snaps[-1]),
+    )
     frames = []
     try:
         for snap in snaps:
@@ -473,8 +588,9 @@ def animate(pvd, gif_path, *, color_by: str = "h", fps: float = 8, warp: float |
         scene.close()
     gif_path.parent.mkdir(parents=True, exist_ok=True)
     if gif_path.suffix.lower() == ".gif":
-        iio.imwrite(gif_path, _gif_palette(frames), plugin="pillow",
-                    duration=1000.0 / float(fps), loop=0)
+        iio.imwrite(
+            gif_path, _gif_palette(frames), plugin="pillow", duration=1000.0 / float(fps), loop=0
+        )
     else:
         iio.imwrite(gif_path, np.stack(frames), plugin="FFMPEG", fps=float(fps))
     return gif_path
@@ -493,7 +609,12 @@ def _gif_palette(frames: list[np.ndarray]) -> np.ndarray:
     step = max(1, len(frames) // 6)
     sample = Image.fromarray(np.vstack(frames[::step] + [frames[-1]]))
     palette = sample.quantize(colors=255, method=Image.Quantize.MEDIANCUT)
-    out = [np.asarray(Image.fromarray(f).quantize(palette=palette,
-                                                  dither=Image.Dither.FLOYDSTEINBERG)
-                      .convert("RGB")) for f in frames]
+    out = [
+        np.asarray(
+            Image.fromarray(f)
+            .quantize(palette=palette, dither=Image.Dither.FLOYDSTEINBERG)
+            .convert("RGB")
+        )
+        for f in frames
+    ]
     return np.stack(out)
