@@ -201,9 +201,8 @@ def test_history_of_a_bcre_like_result_counts_the_rolling_layer(run):
         domain=run.domain,
         h=run.h,
         times=run.times,
-        lam=0.5,
         volume=run.volume - 0.5 * run.times,
-        rolling_volume=run.times,
+        stored_volume=run.volume,
         inflow=run.inflow,
         outflow=run.outflow,
     )
@@ -266,3 +265,11 @@ def test_missing_extra_names_it(run, monkeypatch):
     monkeypatch.setitem(sys.modules, "pyvista", None)
     with pytest.raises(ImportError, match=r"pip install 'femsand\[plot\]'"):
         plotting.plot_surface(run)
+
+
+def test_history_of_a_series_reads_its_csv(run):
+    # the PVD alone has only the surfaces; the history CSV next to it has the flows
+    fig = plotting.plot_history(run.output)
+    lines = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
+    assert "inflow (cumulative)" in lines and "outflow (cumulative)" in lines
+    np.testing.assert_allclose(lines["inflow (cumulative)"].get_ydata(), run.inflow)

@@ -294,30 +294,33 @@ def plot_profile(
 
 
 def _history_of(source) -> dict:
-    """times / volume / inflow / outflow of a result, or volumes read from a series."""
-    if _is_result(source) or (hasattr(source, "times") and hasattr(source, "volume")):
-        if (
-            getattr(source, "volume", None) is not None
-            and getattr(source, "times", None) is not None
-        ):
-            out = {
-                "times": np.asarray(source.times, float),
-                "volume": np.asarray(source.volume, float),
-            }
-            for k in ("inflow", "outflow"):
-                v = getattr(source, k, None)
-                if v is not None:
-                    out[k] = np.asarray(v, float)
-            # BCRE: material in transit, lam * int m, is part of the balance
-            rolling, lam = getattr(source, "rolling_volume", None), getattr(source, "lam", None)
-            if rolling is not None and lam is not None:
-                out["stored"] = out["volume"] + float(lam) * np.asarray(rolling, float)
-            return out
-        if getattr(source, "output", None) and Path(source.output).is_file():
-            return _history_of(source.output)
-        raise InputError(f"{type(source).__name__} has no .times/.volume and no PVD output")
-    if _as_path(source) is None:
+    """times / volume / inflow / outflow (and the stored volume) of a result; of a series,
+    its history CSV when it has one, else the volumes of its frames."""
+    if hasattr(source, "times") and hasattr(source, "volume"):  # a RunResult or alike
+        out = {"times": np.asarray(source.times, float), "volume": np.asarray(source.volume, float)}
+        for k in ("inflow", "outflow"):
+            if getattr(source, k, None) is not None:
+                out[k] = np.asarray(getattr(source, k), float)
+        # the BCRE model's rolling layer holds material too: stored = volume + lam int m
+        stored = getattr(source, "stored_volume", None)
+        if stored is not None and np.any(np.asarray(stored, float) != out["volume"]):
+            out["stored"] = np.asarray(stored, float)
+        return out
+    path = _as_path(source)
+    if path is None:
         raise InputError(f"cannot plot the history of a {type(source).__name__}")
+    csv = path.with_suffix(".csv") if path.suffix == ".pvd" else path.parent / f"{path.name}.csv"
+    if csv.is_file():
+        table = np.genfromtxt(csv, delimiter=",", names=True)
+        return {
+            k: np.atleast_1d(table[c])
+            for k, c in (
+                ("times", "time"),
+                ("volume", "volume"),
+                ("inflow", "inflow"),
+                ("outflow", "outflow"),
+            )
+        }
     series = load_series(source)
     times, volume = [], []
     for i, (t, load) in enumerate(series):
@@ -335,9 +338,9 @@ def plot_history(source, png=None, *, balance: bool = True, title: str | None = 
     ----------
     source : result object, str or path
         A result with ``.times``, ``.volume`` and (optionally) ``.inflow``,
-        ``.outflow``; or a ``.pvd`` series (or its folder), from which only the volume
-        ``int (h - h0)`` of every step can be computed (inflow and outflow are not
-        stored in VTK files).
+        ``.outflow``; or a ``.pvd`` series (or its folder), whose history CSV (written
+        next to the PVD by every run) gives volume, inflow and outflow; without the CSV
+        only the volume ``int (h - h0)`` of every frame can be computed.
     png : str or path, optional
         Where to write the figure.
     balance : bool
