@@ -31,6 +31,7 @@ from femsand.inputs.fields import check_support, nodal_field, triangle_field
 from femsand.inputs.sources import SourceLike, as_source
 from femsand.mesh.domain import Domain
 from femsand.mesh.p1 import P1Space, p1_space
+from femsand.models import region
 from femsand.run.engine import StepOutcome, run_model
 from femsand.run.events import Configuration, Event
 from femsand.run.results import RunResult
@@ -95,6 +96,10 @@ class VariationalResult(RunResult):
         In a closed container (walls only): what the solver's answer of each step
         added to the volume beyond the step's inflow, before the exact correction along
         the constants restored the balance (NaN where an open boundary exists).
+    region_fraction : ndarray (S,)
+        Share of the free nodes each step solved for (1 on the whole mesh).
+    region_retries : ndarray of int (S,)
+        How often each step's active region had to grow before its certificate held.
     solver : str
         Backend of the projection step.
     """
@@ -103,6 +108,8 @@ class VariationalResult(RunResult):
     m: np.ndarray
     min_thickness: np.ndarray
     volume_drift: np.ndarray
+    region_fraction: np.ndarray
+    region_retries: np.ndarray
     solver: str
 
 
@@ -139,6 +146,15 @@ class VariationalModel:
         ``h >= h0`` under non-negative sources; the consistent mass undershoots at
         the pile foot (``tau M^-1 F`` oscillates) by a few percent of the cone height
         on coarse meshes.  Volumes are the same with either (equal row sums).
+    region : {"auto", "whole"}
+        ``"auto"`` solves each step on the part of the mesh its sand can reach (the
+        nodes its sources load and the triangles that carried flux in the previous
+        step, with a halo sized from the step's volume and ``k``), keeps the rest at
+        its old height and certifies the answer on the whole mesh (no reaction on
+        the cut, every triangle admissible), growing the region where the certificate
+        fails (:mod:`femsand.models.region`); it takes the whole mesh when the region
+        would cover more than half of it and for the first step after an event.
+        ``"whole"`` solves every step on the whole mesh.
 
     Raises
     ------
@@ -158,6 +174,7 @@ class VariationalModel:
         tol: float | None = None,
         solver_options: dict | None = None,
         mass: str = "lumped",
+        region: str = "auto",
     ):
         if not isinstance(domain, Domain):
             raise InputError(f"domain must be a femsand.Domain, got {type(domain).__name__}")
@@ -167,7 +184,9 @@ class VariationalModel:
             raise InputError(f"tol must be in (0, 1), got {tol!r}")
         if mass not in ("lumped", "consistent"):
             raise InputError(f"mass must be 'lumped' or 'consistent', got {mass!r}")
-        self.mass = mass
+        if region not in ("auto", "whole"):
+            raise InputError(f"region must be 'auto' or 'whole', got {region!r}")
+        self.mass, self.region = mass, region
         self.space: P1Space = p1_space(domain.mesh)
         S = self.space
         self.M = S.M if mass == "consistent" else sp.diags(S.node_volumes()).tocsr()
@@ -216,6 +235,8 @@ class VariationalModel:
         self._load_cache: np.ndarray | None = None
         self._step_load: tuple | None = None
         self._warm: dict | None = None
+        self._seed: np.ndarray | None = None  # nodes that carried flux last step
+        self._halo = 1.0  # factor of the region's halo, learnt from failed certificates
 
     def load(self, t0: float, t1: float | None = None) -> np.ndarray:
         """Nodal source load ``F_i = int w phi_i``: at ``t0``, or its mean over
@@ -238,6 +259,9 @@ class VariationalModel:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, ProjectionSolution]:
         """One implicit step from ``h`` at time ``t`` to ``t + dt``.
 
+        Solved on the active region when ``region="auto"`` allows it (see the class
+        parameters), on the whole mesh otherwise.
+
         Returns
         -------
         h_new : ndarray (N,)
@@ -247,10 +271,29 @@ class VariationalModel:
             Volume that left through each open-boundary node during the step (the
             reaction of the Dirichlet rows; zero elsewhere).
         solution : ProjectionSolution
+            Its ``residuals`` also hold ``volume_drift``, ``region_fraction`` (the
+            share of the free nodes solved for) and ``region_retries``.
         """
-        S, f, d = self.space, self.free, self.fixed
         F = self.load(t, t + dt)
-        M = self.M
+        out, failed = None, 0
+        if self.region == "auto" and self._seed is not None:
+            out, failed = self._step_on_region(h, F, dt, warm)
+            # a halo that had to grow stays larger for the next steps; one that held
+            # at once shrinks back towards the estimate
+            self._halo = min(64.0, self._halo * 4.0**failed) if failed else max(1.0, self._halo / 2)
+        if out is None:
+            out = self._step_on_whole(h, F, dt, warm)
+            out[3].residuals["region_retries"] = failed
+        lam = out[1]
+        act = np.hypot(lam[:, 0], lam[:, 1])
+        seed = np.zeros(h.size, dtype=bool)
+        if act.size and act.max() > 0:
+            seed[self.space.mesh.t[:, act > 1e-8 * act.max()].ravel()] = True
+        self._seed = seed
+        return out
+
+    def _step_on_whole(self, h, F, dt, warm):
+        f, d, M = self.free, self.fixed, self.M
         b = (M @ h + dt * F)[f] - self._MfD @ self.h0[d]
         problem = dataclasses.replace(self.problem, b=b)
         warm = dict(warm or {})
@@ -266,19 +309,107 @@ class VariationalModel:
             # walls only: constants are feasible directions (G 1 = 0); the exact
             # minimiser along them restores volume = inflow to round-off
             h_new -= drift / M.sum()
-        sol.residuals["volume_drift"] = drift
         lam = sol.lam
-        # reaction on the Dirichlet rows = minus the volume leaving through Gamma1
-        reaction = (
-            M @ (h_new - h) - dt * F + S.Gx.T @ (S.area * lam[:, 0]) + S.Gy.T @ (S.area * lam[:, 1])
-        )
+        reaction = self._reaction(h_new, h, F, dt, lam)
         out = np.zeros_like(h)
-        out[d] = -reaction[d]
+        out[d] = -reaction[d]  # reaction on the Dirichlet rows = minus what left there
+        sol.residuals.update(volume_drift=drift, region_fraction=1.0, region_retries=0)
         return h_new, lam, out, sol
+
+    def _reaction(self, h_new, h, F, dt, lam):
+        """``M (h_new - h) - dt F + G^T A lam`` at every node."""
+        S = self.space
+        return (
+            self.M @ (h_new - h)
+            - dt * F
+            + S.Gx.T @ (S.area * lam[:, 0])
+            + S.Gy.T @ (S.area * lam[:, 1])
+        )
+
+    def _step_on_region(self, h, F, dt, warm):
+        """The step on the active region, certified on the whole mesh, and the number of
+        regions that failed their certificate; None instead of the step when the region
+        would cover half of the mesh or the certificate failed three times."""
+        S, M, mesh = self.space, self.M, self.space.mesh
+        n = h.size
+        open_mask = np.zeros(n, dtype=bool)
+        open_mask[self.fixed] = True
+        vol = float(dt * F.sum())
+        seed = self._seed | (F > 0)
+        if not seed.any():
+            # nothing loads and nothing moved: the old (admissible) surface is stationary
+            zero = np.zeros((S.area.size, 2))
+            sol = ProjectionSolution(
+                x=np.zeros(0),
+                lam=zero,
+                iterations=0,
+                linear_solves=0,
+                residuals=dict(volume_drift=0.0, region_fraction=0.0, region_retries=0),
+                state={},
+            )
+            return (h.copy(), zero, np.zeros_like(h), sol), 0
+        # how far the step's sand can get: at most the radius of the cone holding all of
+        # it, and about V / (k |seed area|) where it spreads over an existing pile
+        kmin = float(self.k.min())
+        seed_area = float(S.node_volumes()[seed].sum())
+        delta = 0.0
+        if vol > 0:
+            delta = min(1.25 * np.cbrt(3.0 * vol / (np.pi * kmin)), 1.5 * vol / (kmin * seed_area))
+            delta *= self._halo
+        for retry in range(3):
+            mask = region.grow(mesh.p, mesh.t, seed, delta)
+            reg = region.region_of(mesh.t, mask, open_mask)
+            if reg.free.size > 0.5 * self.free.size:
+                return None, retry
+            h_new, lam, sol = self._solve_region(h, F, dt, reg, warm)
+            reaction = self._reaction(h_new, h, F, dt, lam)
+            scale = vol + float(np.abs(M @ (h_new - h)).sum())
+            leak = float(np.abs(reaction[reg.cut]).sum())
+            admissible = diagnostics.max_slope_ratio(S, h_new, self.k) <= 1.0 + 1e-7
+            if admissible and leak <= 1e-8 * max(scale, 1e-300):
+                out = np.zeros_like(h)
+                out[self.fixed] = -reaction[self.fixed]
+                drift = float((M @ (h_new - h)).sum() - dt * F.sum() + out.sum())
+                sol.residuals.update(
+                    volume_drift=drift,
+                    region_fraction=reg.free.size / max(self.free.size, 1),
+                    region_retries=retry,
+                    region_leak=leak,
+                )
+                return (h_new, lam, out, sol), retry
+            # sand wants to cross the cut: grow from the region itself, four times as far
+            seed = mask
+            delta = 4.0 * delta if delta > 0 else 4.0 * self.domain.mesh_size
+        return None, 3
+
+    def _solve_region(self, h, F, dt, reg, warm):
+        S, M = self.space, self.M
+        f, held, tris = reg.free, reg.held, reg.tris
+        hD = h[held]
+        Mf = M[f]
+        Gx, Gy = S.Gx[tris], S.Gy[tris]
+        problem = ProjectionProblem(
+            M=Mf[:, f].tocsr(),
+            b=Mf @ h + dt * F[f] - Mf[:, held] @ hD,
+            Gx=Gx[:, f].tocsr(),
+            Gy=Gy[:, f].tocsr(),
+            c=np.column_stack((Gx[:, held] @ hD, Gy[:, held] @ hD)),
+            area=S.area[tris],
+            k=self.k[tris],
+        )
+        sol = self._solve(problem, warm)
+        h_new = h.copy()
+        h_new[f] = sol.x
+        lam = np.zeros((S.area.size, 2))
+        lam[tris] = sol.lam
+        sol.lam = lam
+        return h_new, lam, sol
 
     # ------------------------------------------------------------------ run engine
     def begin_run(self) -> None:
         self._warm = None
+        self._seed = np.zeros(self.space.nnodes, dtype=bool)
+        self._halo = 1.0
 
     def initial_state(self) -> dict:
         ntri = self.space.area.size
@@ -296,7 +427,9 @@ class VariationalModel:
             linear_solves=sol.linear_solves,
             factorizations=sol.linear_solves if self.solver in ("ipm", "al") else 0,
             record={
-                "volume_drift": sol.residuals["volume_drift"] if self.fixed.size == 0 else np.nan
+                "volume_drift": sol.residuals["volume_drift"] if self.fixed.size == 0 else np.nan,
+                "region_fraction": sol.residuals["region_fraction"],
+                "region_retries": sol.residuals["region_retries"],
             },
         )
 
@@ -320,10 +453,18 @@ class VariationalModel:
         return (state["h"].copy(),)
 
     def solver_memory(self) -> dict:
-        return {k: v for k, v in (self._warm or {}).items() if isinstance(v, np.ndarray)}
+        mem = {k: v for k, v in (self._warm or {}).items() if isinstance(v, np.ndarray)}
+        if self._seed is not None:
+            mem["region_seed"] = self._seed
+            mem["region_halo"] = np.array(self._halo)
+        return mem
 
     def restore_solver_memory(self, memory: dict) -> None:
-        self._warm = dict(memory) or None
+        memory = dict(memory)
+        seed = memory.pop("region_seed", None)
+        self._seed = None if seed is None else seed.astype(bool)
+        self._halo = float(memory.pop("region_halo", 1.0))
+        self._warm = memory or None
 
     def make_result(self, *, state, **run) -> VariationalResult:
         flux = state["flux"]

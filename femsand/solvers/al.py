@@ -241,7 +241,7 @@ def solve_al(
     wstate = warm_state(warm)
     cache = NewtonCache.reuse(problem, warm, factorization)
     fac, asm = cache.fac, cache.asm
-    fac.time = 0.0
+    fac.reset_timers()
     t_setup = time.perf_counter() - t_start
 
     r = float(penalty) if penalty is not None else default_al_penalty(problem)
@@ -325,7 +325,8 @@ def solve_al(
         "status": status,
         "backend": fac.backend,
         "time": elapsed,
-        "time_factor": fac.time,
+        "time_factor": fac.time_factor,
+        "time_solve": fac.time_solve,
         "time_assemble": t_asm,
         "time_setup": t_setup,
     }

@@ -304,7 +304,7 @@ def solve_ipm(
     t0 = time.perf_counter()
     cache = NewtonCache.reuse(problem, warm, factorization)
     fac = cache.fac
-    fac.time = 0.0
+    fac.reset_timers()
     cmap = ConeMap(problem)
     h = cmap.h
     newton = _Newton(problem, cmap, cache)
@@ -426,7 +426,8 @@ def solve_ipm(
         "binding": fac.binding,
         "solves": newton.solves,
         "time": elapsed,
-        "time_factor": fac.time,
+        "time_factor": fac.time_factor,
+        "time_solve": fac.time_solve,
         "time_assemble": newton.t_assemble,
         "time_setup": t_setup,
         "status": status,

@@ -240,7 +240,11 @@ class Factor:
         self.lower = binding is not None
         self._f = None
         self._cvx = None  # cvxopt: the spmatrix of the pattern and its diagonal slots
-        self.time = 0.0
+        self.time_factor = 0.0  # seconds in numeric factorisations
+        self.time_solve = 0.0  # seconds in triangular solves
+
+    def reset_timers(self) -> None:
+        self.time_factor = self.time_solve = 0.0
 
     def __getstate__(self):
         # the numeric factor (a CHOLMOD / SuperLU object) is not picklable; drop it
@@ -272,7 +276,7 @@ class Factor:
                     diag_pivot_thresh=0.0,
                     options=dict(SymmetricMode=True),
                 )
-        self.time += time.perf_counter() - t0
+        self.time_factor += time.perf_counter() - t0
 
     def _factor_cvxopt(self, H, shift):
         # H: lower triangle in CSC with sorted row indices, which is cvxopt's own storage
@@ -319,5 +323,5 @@ class Factor:
                 out = self._f(rhs)
             else:
                 out = self._f.solve(rhs)
-        self.time += time.perf_counter() - t0
+        self.time_solve += time.perf_counter() - t0
         return out

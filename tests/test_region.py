@@ -1,0 +1,80 @@
+"""Steps solved on the active region equal the whole-mesh steps to solver tolerance."""
+
+import numpy as np
+import pytest
+
+import femsand as fs
+
+
+def _both(dom, run, **kw):
+    """(region run, whole-mesh run, whole-mesh run at a tighter tolerance)."""
+    auto = fs.VariationalModel(dom, region="auto", **kw).run(**run)
+    whole = fs.VariationalModel(dom, region="whole", **kw).run(**run)
+    tight = fs.VariationalModel(dom, region="whole", tol=1e-11, **kw).run(**run)
+    return auto, whole, tight
+
+
+def _same(auto, whole, tight, flat=True):
+    """Within the whole-mesh solver's own accuracy: 10x the distance of its answer at
+    tol 1e-10 to its answer at 1e-11 (and at least 1e-9 of the pile height)."""
+    scale = whole.h.max()
+    spread = max(np.abs(whole.h - tight.h).max(), 1e-9 * scale)
+    assert np.abs(auto.h - whole.h).max() <= 10 * spread
+    vol_spread = max(np.abs(whole.volume - tight.volume).max(), 1e-9 * whole.inflow[-1])
+    assert np.abs(auto.volume - whole.volume).max() <= 10 * vol_spread
+    assert np.abs(auto.outflow - whole.outflow).max() <= 10 * vol_spread
+    for name, v in whole.outflow_by_part.items():
+        assert np.abs(auto.outflow_by_part[name] - v).max() <= 10 * vol_spread
+    assert auto.balance_error.max() < 1e-8
+    assert auto.max_slope_ratio.max() <= 1 + 1e-6
+    if flat:  # h >= h0 holds on flat supports (on sloped ones only up to O(h))
+        assert auto.min_thickness.min() >= -1e-9
+
+
+def test_young_pile_on_a_large_table_is_solved_where_the_sand_is():
+    dom = fs.Domain.rectangle((0, 0), (3, 2), h=0.06, open="all")
+    runs = _both(dom, dict(t_end=0.3, dt=0.05), k=1.0, source=fs.PointSource((1.0, 1.0), 1.0))
+    _same(*runs)
+    auto = runs[0]
+    # the pile (radius 0.66 at t = 0.3) covers a quarter of the table: every step was
+    # solved on a region of 19% to 34% of the nodes (measured), certified at once
+    assert np.all(auto.region_fraction < 0.4) and np.all(auto.region_retries == 0)
+    assert np.all(runs[1].region_fraction == 1.0)
+
+
+def test_walled_bin_and_two_sources():
+    dom = fs.Domain.rectangle((0, 0), (4, 1.5), h=0.06, open="top")
+    src = [fs.DiskSource((0.4, 0.3), 0.1, 0.3), fs.PointSource((3.2, 0.8), 0.2)]
+    runs = _both(dom, dict(t_end=0.8, dt=0.1), k=0.8, source=src)
+    _same(*runs)
+    assert runs[0].region_fraction.min() < 0.5
+
+
+def test_moving_source_and_events():
+    dom = fs.Domain.rectangle((0, 0), (3, 1), h=0.06, open="top")
+    src = fs.MovingSource([(0.5, 0.5), (2.5, 0.5)], speed=2.0, rate=0.4, mode="bounce")
+    events = [fs.Event(0.35, k=0.6), fs.Event(0.65, open="all")]
+    runs = _both(dom, dict(t_end=0.9, dt=0.1, events=events), k=0.8, source=src)
+    _same(*runs)
+    auto = runs[0]
+    # the step after an event (a new admissible set) is solved on the whole mesh
+    for t in (0.35, 0.65):
+        i = int(np.searchsorted(auto.times, t - 1e-9))  # the step starting at t
+        assert auto.region_fraction[i] == 1.0
+
+
+def test_certificate_grows_a_region_that_is_too_small():
+    # sand on a support 1% below the angle of repose runs far downhill in one step,
+    # further than the halo estimated from the step's volume: the reaction on the cut
+    # shows it, the region grows, and the answer is still the whole-mesh one
+    dom = fs.Domain.rectangle((0, 0), (4, 2), h=0.08, open="all")
+    runs = _both(dom, dict(t_end=0.1, dt=0.05), k=1.0, support=lambda x, y: 0.99 * x,
+                 source=fs.PointSource((3.5, 1.0), 1.0))
+    _same(*runs, flat=False)
+    assert runs[0].region_retries.max() >= 1
+
+
+def test_region_option_is_checked():
+    dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.25)
+    with pytest.raises(fs.InputError, match="region must be 'auto' or 'whole'"):
+        fs.VariationalModel(dom, region="part")
