@@ -19,6 +19,7 @@ def problem():
     Gx, Gy, area = p1_gradients(mesh)
     M = sp.diags(np.asarray(mass_matrix(mesh).sum(axis=1)).ravel())
     return ProjectionProblem(
+        coords=mesh.p.T,
         M=M,
         b=np.ones(mesh.p.shape[1]),
         Gx=Gx,
@@ -65,6 +66,41 @@ def test_factor_solves_the_assembled_matrix(problem, backend):
         X = fac.solve(A @ X_true)
         assert X.shape == (problem.n, 3)
         assert np.linalg.norm(X - X_true) <= 1e-8 * np.linalg.norm(X_true)
+
+
+def test_nested_dissection_ordering_is_a_permutation_that_factorises(problem):
+    import skfem
+
+    from femsand.solvers.ordering import nested_dissection
+
+    m = 20  # a 20 x 20 grid: the first cut is a column of 20 nodes
+    grid = np.linspace(0.0, 1.0, m)
+    mesh = skfem.MeshTri.init_tensor(grid, grid)
+    Gx, Gy, area = p1_gradients(mesh)
+    K = (Gx.T @ sp.diags(area) @ Gx + Gy.T @ sp.diags(area) @ Gy).tocsr()
+    perm = nested_dissection(mesh.p.T, K, leaf=16)
+    n = mesh.p.shape[1]
+    assert np.array_equal(np.sort(perm), np.arange(n))
+    # the last nodes eliminated are the first separator: a grid column, whose removal
+    # splits the mesh in two
+    from scipy.sparse.csgraph import connected_components
+
+    top = perm[-m:]
+    assert np.ptp(mesh.p[0, top]) < 1e-12
+    keep = np.setdiff1d(np.arange(n), top)
+    ncomp, _ = connected_components(K[keep][:, keep], directed=False)
+    assert ncomp == 2
+    # and CHOLMOD factorises with it: same solve as with AMD
+    rng = np.random.default_rng(3)
+    T = problem.ntri
+    b00 = 10.0 ** rng.uniform(-2, 2, T)
+    out = []
+    for p in (None, nested_dissection(problem.coords, HAssembler(problem, True).H, leaf=8)):
+        fac = Factor("cvxopt")
+        fac.perm = p
+        fac.factor(HAssembler(problem, lower=True).assemble(b00, 0.1 * b00, b00))
+        out.append(fac.solve(np.ones(problem.n)))
+    np.testing.assert_allclose(out[0], out[1], rtol=1e-9)
 
 
 def test_factor_refuses_unknown_backend():

@@ -68,8 +68,13 @@ def test_certificate_grows_a_region_that_is_too_small():
     # further than the halo estimated from the step's volume: the reaction on the cut
     # shows it, the region grows, and the answer is still the whole-mesh one
     dom = fs.Domain.rectangle((0, 0), (4, 2), h=0.08, open="all")
-    runs = _both(dom, dict(t_end=0.1, dt=0.05), k=1.0, support=lambda x, y: 0.99 * x,
-                 source=fs.PointSource((3.5, 1.0), 1.0))
+    runs = _both(
+        dom,
+        dict(t_end=0.1, dt=0.05),
+        k=1.0,
+        support=lambda x, y: 0.99 * x,
+        source=fs.PointSource((3.5, 1.0), 1.0),
+    )
     _same(*runs, flat=False)
     assert runs[0].region_retries.max() >= 1
 

@@ -230,6 +230,7 @@ class VariationalModel:
             c=c,
             area=S.area,
             k=cfg.k,
+            coords=S.mesh.p[:, f].T,
         )
         self._boundary_tags = cfg.domain.boundary_tags()
         self._load_cache: np.ndarray | None = None
@@ -396,6 +397,7 @@ class VariationalModel:
             c=np.column_stack((Gx[:, held] @ hD, Gy[:, held] @ hD)),
             area=S.area[tris],
             k=self.k[tris],
+            coords=S.mesh.p[:, f].T,
         )
         sol = self._solve(problem, warm)
         h_new = h.copy()

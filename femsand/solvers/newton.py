@@ -23,6 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from femsand.solvers.linalg import flush_subnormals
+from femsand.solvers.ordering import nested_dissection
 from femsand.solvers.projection import ProjectionProblem, warm_state
 
 __all__ = ["cholmod_available", "HAssembler", "Factor", "NewtonCache"]
@@ -163,6 +164,13 @@ class HAssembler:
         return self.H
 
 
+#: From this many unknowns on, CHOLMOD through cvxopt (AMD otherwise) is given a nested
+#: dissection ordering: at 134k nodes the numeric factorisation took 0.14 s against
+#: 0.18 s with AMD (the ordering itself 0.5 s, paid once per pattern), at 537k 0.72 s
+#: against 1.22 s.
+NESTED_DISSECTION_MIN_NODES = 50_000
+
+
 class NewtonCache:
     """What a solve on one mesh can reuse: the pattern assembler and the factorisation
     with its symbolic analysis.
@@ -176,6 +184,12 @@ class NewtonCache:
         self.fac = Factor(factorization)
         self.asm = HAssembler(problem, lower=self.fac.lower)
         self.mats = (problem.M, problem.Gx, problem.Gy)
+        if (
+            self.fac.binding == "cvxopt"
+            and problem.coords is not None
+            and problem.n >= NESTED_DISSECTION_MIN_NODES
+        ):
+            self.fac.perm = nested_dissection(problem.coords, self.asm.H)
 
     @classmethod
     def reuse(cls, problem: ProjectionProblem, warm, factorization: str) -> NewtonCache:
@@ -240,6 +254,7 @@ class Factor:
         self.lower = binding is not None
         self._f = None
         self._cvx = None  # cvxopt: the spmatrix of the pattern and its diagonal slots
+        self.perm: np.ndarray | None = None  # fill-reducing ordering (cvxopt), else AMD
         self.time_factor = 0.0  # seconds in numeric factorisations
         self.time_solve = 0.0  # seconds in triangular solves
 
@@ -296,7 +311,11 @@ class Factor:
             )
             self._cvx = (S, np.flatnonzero(rows == cols))
             cholmod.options["supernodal"] = 2
-            self._f = cholmod.symbolic(S, uplo="L")
+            if self.perm is None:
+                self._f = cholmod.symbolic(S, uplo="L")
+            else:
+                p = cvxopt.matrix(self.perm.astype(np.int64).tolist(), tc="i")
+                self._f = cholmod.symbolic(S, p, uplo="L")
         S, diag = self._cvx
         data = np.array(H.data, dtype=float)
         if shift:

@@ -51,6 +51,9 @@ class ProjectionProblem:
         Triangle areas (all positive).
     k : ndarray, shape (T,)
         Largest admissible slope per triangle (all positive).
+    coords : ndarray, shape (n, 2), optional
+        Coordinates of the free nodes: the factorisation of the Newton matrix orders
+        them by nested dissection (:mod:`femsand.solvers.ordering`) on large problems.
     """
 
     M: sp.csr_matrix
@@ -60,6 +63,7 @@ class ProjectionProblem:
     c: np.ndarray
     area: np.ndarray
     k: np.ndarray
+    coords: np.ndarray | None = None
 
     def __post_init__(self):
         # one representation for every backend: CSR operators, float arrays (objects
