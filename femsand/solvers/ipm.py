@@ -87,6 +87,26 @@ class _Newton:
         dzt = W.winv(A.apply(dx) - rhs_z) + u
         return dx, u - dzt, dzt
 
+    def set_residuals(self, rx, rz):
+        """The right-hand sides ``-rx, -rz`` that the predictor and every Mehrotra
+        corrector of this iteration share; ``W^-2 rz`` is computed once for all."""
+        self._rx, self._rz = rx, rz
+        self._w2rz = self.W.winv2(rz)
+
+    def direction(self, rc):
+        """:meth:`reduced` for the right-hand sides of :meth:`set_residuals`."""
+        W, A = self.W, self.cmap
+        u = jdiv(self.lam, rc, self.lnrm)
+        v = W.winv(u)
+        v += self._w2rz
+        dx = self.fac.solve(-(self._rx + A.transpose(v)))
+        self.solves += 1
+        v = A.apply(dx)
+        v += self._rz
+        dzt = W.winv(v)
+        dzt += u
+        return dx, u - dzt, dzt
+
     def refined(self, rhs_x, rhs_z, rc, step, passes: int):
         """Iterative refinement of a reduced solve on the full Newton system
         ``M dx + A^T W^-1 dzt = rhs_x``, ``A dx + W dst = rhs_z``,
@@ -117,9 +137,7 @@ class _Newton:
         return dx, dst, dzt
 
 
-def _mehrotra_correctors(
-    newton: _Newton, rx, rz, ll, sigma_mu, step, amax, rc, count, step_fraction
-):
+def _mehrotra_correctors(newton: _Newton, ll, sigma_mu, step, amax, rc, count, step_fraction):
     """Extra correctors: the second-order term recomputed from the corrected direction,
     kept while it lengthens the step."""
     W = newton.W
@@ -128,7 +146,7 @@ def _mehrotra_correctors(
             break
         rc2 = -ll - jprod(step[1], step[2])
         rc2[0] += sigma_mu
-        d2 = newton.reduced(-rx, -rz, rc2)
+        d2 = newton.direction(rc2)
         a2max = W.max_step(d2[1], d2[2])
         if not a2max > 1.01 * amax:
             break
@@ -381,7 +399,8 @@ def solve_ipm(
 
         ll = jprod(lam, lam)
         # predictor (affine scaling) step
-        dxa, dsa, dza = newton.reduced(-rx, -rz, -ll)
+        newton.set_residuals(rx, rz)
+        dxa, dsa, dza = newton.direction(-ll)
         aa = min(1.0, W.max_step(dsa, dza))
         # Mehrotra centring from the predicted complementarity
         ga = float(np.sum(jprod(lam + aa * dsa, lam + aa * dza)[0]))
@@ -393,13 +412,13 @@ def solve_ipm(
         rc = -ll - jprod(dsa, dza)
         rc[0] += sigma * mu
         del dxa, dsa, dza
-        step = newton.reduced(-rx, -rz, rc)
+        step = newton.direction(rc)
         if not all(np.all(np.isfinite(d)) for d in step):
             status = "numerical breakdown (non-finite Newton step)"
             break
         amax = W.max_step(step[1], step[2])
         step, amax, rc = _mehrotra_correctors(
-            newton, rx, rz, ll, sigma * mu, step, amax, rc, correctors, step_fraction
+            newton, ll, sigma * mu, step, amax, rc, correctors, step_fraction
         )
         step, amax, rc = _centrality_correctors(
             newton, sigma * mu, step, amax, rc, centrality, step_fraction
