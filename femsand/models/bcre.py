@@ -87,7 +87,6 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,8 +99,8 @@ from femsand.inputs.sources import SourceLike, as_source
 from femsand.mesh.domain import Domain
 from femsand.mesh.p1 import P1Space, p1_space
 from femsand.models.bcre_discretisation import BCREDiscretisation
-from femsand.run.engine import StepOutcome, run_model
-from femsand.run.events import Configuration, Event
+from femsand.run.engine import EngineModel, StepOutcome
+from femsand.run.events import Configuration
 from femsand.run.results import RunResult
 
 __all__ = ["BCREModel", "BCREResult"]
@@ -134,7 +133,7 @@ class BCREResult(RunResult):
     min_m: np.ndarray
 
 
-class BCREModel:
+class BCREModel(EngineModel):
     r"""The modified BCRE model (eqs. 20-21 of Prigozhin & Zaltzman 2000) on a Domain.
 
     Parameters
@@ -427,6 +426,9 @@ class BCREModel:
             self._lu = spla.splu(D.jacobian(dt, ev).tocsc(), permc_spec="COLAMD")
             self._lu_dt, self._lu_at = dt, x
 
+    def run_options(self) -> dict:
+        return {"dt0": self.dt0, "dt_max": self.dt_max}
+
     def make_result(self, *, state, rolling_volume, min_m, **run) -> BCREResult:
         return BCREResult(
             h=state["h"],
@@ -437,77 +439,6 @@ class BCREModel:
             min_m=min_m,
             domain=self.initial_configuration.domain,
             **run,
-        )
-
-    def run(
-        self,
-        t_end: float,
-        dt: float | None = None,
-        output: str | None = None,
-        *,
-        progress: bool = False,
-        callback: Callable | None = None,
-        events: list[Event] | None = None,
-        save_at=(),
-        checkpoint: str | None = None,
-        checkpoint_every: int = 10,
-        resume: str | None = None,
-    ) -> BCREResult:
-        """Integrate from ``t = 0`` (``h = h0``, ``m = 0``) to ``t_end``.
-
-        Parameters
-        ----------
-        t_end : float
-            Final time.
-        dt : float, optional
-            Fixed step (the last one shortened to end at ``t_end``).  By default the
-            steps are adaptive (local error control, see the class parameters).  A
-            fixed step whose Newton iteration fails is split in halves.
-        output : str, optional
-            Prefix of the VTK series: ``"out/bcre"`` writes ``out/bcre.pvd`` and one VTU
-            per accepted step (point data ``h``, ``thickness``, ``m``, ``support``,
-            ``boundary``, ``exchange``; cell data ``slope``, ``psi``, ``flux``, ``k``),
-            and ``out/bcre.csv``.
-        progress : bool
-            Show a progress bar.
-        callback : callable, optional
-            Called as ``callback(t, h, m)`` after every accepted step.
-        events : list of Event, optional
-            Changes of ``k``, of the open / wall parts or of the source during the run.
-        save_at : sequence of float
-            Times at which the steps land exactly and the state is kept in
-            ``result.snapshots`` as ``(t, h, m)``.
-        checkpoint : str, optional
-            File (``.npz``) that receives the full state (fields, step size, the state
-            the Newton matrix was built at, the diagnostics so far) every
-            ``checkpoint_every`` accepted steps, at the end and on interruption.
-        resume : str, optional
-            Checkpoint to continue from (same model, ``dt``, events and ``save_at``;
-            a later ``t_end`` extends the run); the resumed run repeats the
-            uninterrupted one to round-off.
-
-        Raises
-        ------
-        InputError
-            For a non-positive or non-finite ``t_end`` or ``dt``.
-        ConvergenceError
-            If Newton's method fails even with a step ``1e-10 t_end`` (the message names
-            the time, the step and the residual).
-        """
-        return run_model(
-            self,
-            t_end,
-            dt,
-            output=output,
-            progress=progress,
-            callback=callback,
-            events=events,
-            save_at=save_at,
-            checkpoint=checkpoint,
-            checkpoint_every=checkpoint_every,
-            resume=resume,
-            dt0=self.dt0,
-            dt_max=self.dt_max,
         )
 
     def fields(self, state: dict, outcome: StepOutcome | None = None) -> tuple[dict, dict]:

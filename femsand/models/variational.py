@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,8 +31,8 @@ from femsand.inputs.sources import SourceLike, as_source
 from femsand.mesh.domain import Domain
 from femsand.mesh.p1 import P1Space, p1_space
 from femsand.models import region
-from femsand.run.engine import StepOutcome, run_model
-from femsand.run.events import Configuration, Event
+from femsand.run.engine import EngineModel, StepOutcome
+from femsand.run.events import Configuration
 from femsand.run.results import RunResult
 from femsand.solvers.al import solve_al
 from femsand.solvers.alg2 import solve_alg2
@@ -113,7 +112,7 @@ class VariationalResult(RunResult):
     solver: str
 
 
-class VariationalModel:
+class VariationalModel(EngineModel):
     """The variational (critical-slope) model of pile growth on a :class:`Domain`.
 
     Parameters
@@ -161,6 +160,17 @@ class VariationalModel:
     InputError
         For a non-positive or non-finite ``k``, a NaN support, a support steeper
         than ``k``, an unknown solver or an invalid source.
+
+    Examples
+    --------
+    ``run`` (from :class:`~femsand.run.engine.EngineModel`) takes fixed steps ``dt``:
+
+    >>> import femsand as fs
+    >>> dom = fs.Domain.disk(1.0, h=0.2)
+    >>> model = fs.VariationalModel(dom, k=1.0, source=fs.PointSource((0, 0), 1.0))
+    >>> res = model.run(t_end=0.2, dt=0.1)
+    >>> bool(abs(res.volume[-1] - 0.2) < 1e-6)
+    True
     """
 
     def __init__(
@@ -478,80 +488,6 @@ class VariationalModel:
             solver=self.solver,
             domain=self.initial_configuration.domain,
             **run,
-        )
-
-    def run(
-        self,
-        t_end: float,
-        dt: float,
-        output: str | None = None,
-        *,
-        progress: bool = False,
-        callback: Callable | None = None,
-        events: list[Event] | None = None,
-        save_at=(),
-        checkpoint: str | None = None,
-        checkpoint_every: int = 10,
-        resume: str | None = None,
-    ) -> VariationalResult:
-        """Integrate from ``t = 0`` to ``t_end`` with steps ``dt``.
-
-        Parameters
-        ----------
-        t_end, dt : float
-            Final time and step (the last step is shortened to end at ``t_end``;
-            event and ``save_at`` times are added to the steps).
-        output : str, optional
-            Prefix of the VTK series: ``"out/cone"`` writes ``out/cone.pvd``, one VTU
-            per step (including ``t = 0``) in ``out/cone/`` and ``out/cone.csv``
-            (time, volume, inflow, outflow and outflow per open boundary part).
-        progress : bool
-            Show a progress bar (time, step, iterations, mass-balance error).
-        callback : callable, optional
-            Called as ``callback(t, h, flux, m)`` after every step.
-        events : list of Event, optional
-            Changes of ``k``, of the open / wall parts or of the source during the
-            run (avalanches: the next step projects onto the new admissible set).
-        save_at : sequence of float
-            Times whose surfaces are kept in ``result.snapshots`` as ``(t, h)``.
-        checkpoint : str, optional
-            File (``.npz``) that receives the full state every ``checkpoint_every``
-            steps, at the end, on interruption (Ctrl-C) and before a solver error is
-            raised.  Written atomically.
-        resume : str, optional
-            Checkpoint to continue from (same model, ``dt``, events and ``save_at``;
-            a later ``t_end`` extends the run).  The output series is continued in
-            place.
-
-        Raises
-        ------
-        InputError
-            For bad times, events or checkpoint files (before any computation).
-        ConvergenceError
-            When a step's solver misses its tolerance; the message names the step,
-            the time and the residual reached.
-
-        Examples
-        --------
-        >>> import femsand as fs
-        >>> dom = fs.Domain.disk(1.0, h=0.2)
-        >>> model = fs.VariationalModel(dom, k=1.0, source=fs.PointSource((0, 0), 1.0))
-        >>> res = model.run(t_end=0.2, dt=0.1)
-        >>> bool(abs(res.volume[-1] - 0.2) < 1e-6)
-        True
-        """
-        return run_model(
-            self,
-            t_end,
-            dt,
-            output=output,
-            progress=progress,
-            callback=callback,
-            events=events,
-            save_at=save_at,
-            checkpoint=checkpoint,
-            checkpoint_every=checkpoint_every,
-            resume=resume,
         )
 
     def fields(self, state: dict, outcome: StepOutcome | None = None) -> tuple[dict, dict]:

@@ -59,7 +59,7 @@ from femsand.run.history import History
 from femsand.run.schedule import AdaptiveSteps, FixedSteps, Schedule
 from femsand.run.trackers import CallbackTracker, CheckpointTracker, ProgressTracker, SeriesTracker
 
-__all__ = ["StepOutcome", "RunState", "run_model"]
+__all__ = ["StepOutcome", "RunState", "run_model", "EngineModel"]
 
 
 @dataclass
@@ -373,3 +373,90 @@ def run_model(
         seconds=time.perf_counter() - tic,
         output=run.series.pvd if run.series else None,
     )
+
+
+class EngineModel:
+    """Base of the models that run through :func:`run_model`: it gives them ``run``."""
+
+    def run_options(self) -> dict:
+        """Keyword arguments of :func:`run_model` the model sets itself (e.g. the first
+        and largest adaptive step)."""
+        return {}
+
+    def run(
+        self,
+        t_end: float,
+        dt: float | None = None,
+        output: str | None = None,
+        *,
+        progress: bool = False,
+        callback=None,
+        events=None,
+        save_at=(),
+        checkpoint: str | None = None,
+        checkpoint_every: int = 10,
+        resume: str | None = None,
+    ):
+        """Integrate from the initial state (``h = h0``) to ``t_end``.
+
+        Parameters
+        ----------
+        t_end : float
+            Final time.
+        dt : float, optional
+            Fixed step, shortened to land on ``t_end``, event and ``save_at`` times.
+            Models with a local error estimate (the BCRE model) take adaptive steps
+            without it; the variational model needs it.
+        output : str, optional
+            Prefix of the VTK series: ``"out/run"`` writes ``out/run.pvd``, one VTU per
+            step (``t = 0`` included) in ``out/run/`` and the history ``out/run.csv``
+            (time, volume, inflow, outflow, outflow per open boundary part, balance
+            error).  Every file is written atomically.
+        progress : bool
+            Show a progress bar (time, step, iterations, mass-balance error).
+        callback : callable, optional
+            Called after every step as ``callback(t, h, flux, m)`` (variational model)
+            or ``callback(t, h, m)`` (BCRE model).
+        events : list of Event, optional
+            Changes of ``k``, of the open / wall parts or of the source during the run.
+        save_at : sequence of float
+            Times the steps land on exactly; the states there go to
+            ``result.snapshots`` as ``(t, h)`` (variational) or ``(t, h, m)`` (BCRE).
+        checkpoint : str, optional
+            File (``.npz``) that receives the full state every ``checkpoint_every``
+            steps, at the end, on interruption (Ctrl-C) and before a solver error is
+            raised.
+        resume : str, optional
+            Checkpoint to continue from (same model, mesh, ``dt``, events and
+            ``save_at``); a later ``t_end`` extends the run.  The output series is
+            continued in place, and the resumed run repeats the uninterrupted one to
+            round-off.
+
+        Returns
+        -------
+        RunResult
+            The model's result (:class:`~femsand.VariationalResult`,
+            :class:`~femsand.BCREResult`).
+
+        Raises
+        ------
+        InputError
+            For bad times, events or checkpoint files, before any step.
+        ConvergenceError
+            When a step fails and cannot be retried with a smaller one; the message
+            names the step, the time and the residual reached.
+        """
+        return run_model(
+            self,
+            t_end,
+            dt,
+            output=output,
+            progress=progress,
+            callback=callback,
+            events=events,
+            save_at=save_at,
+            checkpoint=checkpoint,
+            checkpoint_every=checkpoint_every,
+            resume=resume,
+            **self.run_options(),
+        )
