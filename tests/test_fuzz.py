@@ -3,6 +3,7 @@ raises a clear femsand error (an InputError, which is a ValueError) -- never an
 unrelated exception."""
 
 import numpy as np
+import pytest
 import skfem
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -75,10 +76,10 @@ def _one_step(dom, **kw):
 
 
 def _admissible(res):
-    """The constraint and h >= h0, which the solver could violate; and a uniform source
-    w = 1 for 0.1 raises no point above w t (the unconstrained growth)."""
-    assert res.max_slope_ratio.max() <= 1 + 1e-6 and res.min_thickness.min() >= -1e-9
-    assert res.thickness.max() <= 0.1 * (1 + 1e-6)
+    """The slope constraint, which the solver must meet on any mesh.  (Bounds such as
+    h >= h0 or h <= w t hold for the continuous problem but not for every P1 mesh: a
+    three-node mesh gave 1.02 w t.)"""
+    assert res.max_slope_ratio.max() <= 1 + 1e-6
 
 
 @FUZZ
@@ -155,4 +156,18 @@ def test_fuzzed_fields_sources_and_times(k, support, rate, center, t_end, dt):
     except fs.FemsandError:
         return
     assert np.isfinite(res.h).all()
-    assert res.max_slope_ratio.max() <= 1 + 1e-6 and res.min_thickness.min() >= -1e-9
+    _admissible(res)
+
+
+def test_cases_the_fuzzer_found():
+    dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.34)
+    # a run of one short step takes that step (below t = 1 it once took none)
+    res = fs.VariationalModel(dom, source=1.0).run(t_end=1e-12, dt=1e-12)
+    assert res.accepted == 1 and res.inflow[-1] == pytest.approx(1e-12)
+    assert res.volume[-1] == pytest.approx(1e-12, rel=1e-6)
+    # a point source far away is outside the domain, not an index error
+    with pytest.raises(fs.InputError, match="outside the domain"):
+        fs.VariationalModel(dom, source=fs.PointSource((0.0, 1e300), 1.0)).run(0.1, 0.1)
+    # a solver answer that is far from admissible is refused, not returned
+    with pytest.raises(fs.FemsandError):
+        fs.VariationalModel(dom, k=1e-300, support=1e-300, source=1e-300).run(1e-300, 1e-300)

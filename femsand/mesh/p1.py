@@ -161,7 +161,9 @@ def locate_points(mesh: MeshTri, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
     nnear = min(12, ntri)
     _, cand = tree.query(xy, k=nnear)
-    cand = cand.reshape(len(xy), nnear)
+    # the tree reports ntri for neighbours it could not find (distances overflowing to
+    # inf far from the mesh); any real triangle then fails the inside test below
+    cand = np.minimum(cand.reshape(len(xy), nnear), ntri - 1)
     lam = barycentric(cand.T, xy[None, :, :])  # (nnear, P, 3)
     inside = (lam >= -tol).all(axis=-1)
     found = inside.any(axis=0)

@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 
 from femsand.analysis import diagnostics
-from femsand.errors import InputError
+from femsand.errors import ConvergenceError, InputError
 from femsand.inputs.fields import check_support, nodal_field, triangle_field
 from femsand.inputs.sources import SourceLike, as_source
 from femsand.mesh.domain import Domain
@@ -106,10 +106,10 @@ class VariationalResult(RunResult):
     flux: np.ndarray
     m: np.ndarray
     min_thickness: np.ndarray
-    volume_drift: np.ndarray
-    region_fraction: np.ndarray
-    region_retries: np.ndarray
     solver: str
+    volume_drift: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    region_fraction: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    region_retries: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 class VariationalModel(EngineModel):
@@ -320,6 +320,17 @@ class VariationalModel(EngineModel):
             # walls only: constants are feasible directions (G 1 = 0); the exact
             # minimiser along them restores volume = inflow to round-off
             h_new -= drift / M.sum()
+        # the answer is checked, not trusted: a solver that reports success on a badly
+        # scaled problem must not hand on a grossly inadmissible surface (the solvers'
+        # own inaccuracy stays below 1e-5 of k: Clarabel's, ALG2's at tol 1e-6)
+        ratio = diagnostics.max_slope_ratio(self.space, h_new, self.k)
+        if not ratio <= 1.0 + 1e-3:
+            raise ConvergenceError(
+                f"the {self.solver} solver reported success but its surface is steeper than k "
+                f"(max |grad h| / k = {ratio:.6g}); the problem may be badly scaled",
+                residual=float(ratio - 1.0),
+                iterations=sol.iterations,
+            )
         lam = sol.lam
         reaction = self._reaction(h_new, h, F, dt, lam)
         out = np.zeros_like(h)

@@ -104,10 +104,10 @@ class Schedule:
 
     def index_after(self, t: float) -> int:
         """Index of the first mark later than ``t`` (to round-off)."""
-        return int(np.searchsorted(self.marks, t + 1e-12 * max(self.t_end, 1.0), side="right"))
+        return int(np.searchsorted(self.marks, t + 1e-12 * self.t_end, side="right"))
 
     def is_save_time(self, t: float) -> bool:
-        return bool(np.any(np.abs(self.save_at - t) <= 1e-12 * max(self.t_end, 1.0)))
+        return bool(np.any(np.abs(self.save_at - t) <= 1e-12 * self.t_end))
 
     def continues(self, taken: np.ndarray, dt: float | None) -> str | None:
         """Why a run that took the steps ending at ``taken`` cannot go on under this
@@ -126,7 +126,7 @@ class Schedule:
         t = float(taken[-1])
         if t > self.t_end * (1 + 1e-12):
             return f"it already reached t = {t:g}, beyond t_end = {self.t_end:g}"
-        tol = 1e-12 * max(self.t_end, 1.0)
+        tol = 1e-12 * self.t_end
         passed = self.marks[self.marks <= t + tol]
         missing = [float(m) for m in passed if np.min(np.abs(taken - m)) > tol]
         if missing:
