@@ -47,6 +47,7 @@ accumulates both, in total and per open boundary part.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,8 +55,9 @@ import numpy as np
 from femsand.errors import ConvergenceError, InputError
 from femsand.io.checkpoint import load_checkpoint, save_checkpoint
 from femsand.mesh.domain import open_part_weights
-from femsand.run.events import event_configurations
+from femsand.run.events import Event, event_configurations
 from femsand.run.history import History
+from femsand.run.results import RunResult
 from femsand.run.schedule import AdaptiveSteps, FixedSteps, Schedule
 from femsand.run.trackers import CallbackTracker, CheckpointTracker, ProgressTracker, SeriesTracker
 
@@ -390,13 +392,13 @@ class EngineModel:
         output: str | None = None,
         *,
         progress: bool = False,
-        callback=None,
-        events=None,
-        save_at=(),
+        callback: Callable | None = None,
+        events: Sequence[Event] | None = None,
+        save_at: Sequence[float] = (),
         checkpoint: str | None = None,
         checkpoint_every: int = 10,
         resume: str | None = None,
-    ):
+    ) -> RunResult:
         """Integrate from the initial state (``h = h0``) to ``t_end``.
 
         Parameters
