@@ -42,11 +42,12 @@ Examples
 >>> viz.animate("out/cone.pvd", "out/cone.gif")              # doctest: +SKIP
 """
 
+from femsand.viz.animation import animate
 from femsand.viz.plots import plot_history, plot_profile
 from femsand.viz.render import render
 from femsand.viz.snapshots import Snapshot, load_series, load_snapshot
 from femsand.viz.style import COLOR_BY, PROFILE_FIELDS
-from femsand.viz.surface import animate, plot_surface
+from femsand.viz.surface import plot_surface
 
 __all__ = [
     "COLOR_BY",

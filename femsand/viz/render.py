@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from femsand.errors import InputError
+from femsand.viz.animation import animate
 from femsand.viz.snapshots import _as_path
-from femsand.viz.surface import _check_color_by, animate, plot_surface
+from femsand.viz.surface import _check_color_by, plot_surface
 
 
 # ---------------------------------------------------------------------- command line
