@@ -169,3 +169,28 @@ def test_bcre_interrupt_and_resume_matches_uninterrupted_run(tmp_path, dt):
     np.testing.assert_allclose([t for t, _ in entries], ref.times)
     hist = np.genfromtxt(tmp_path / "b.csv", delimiter=",", names=True)
     np.testing.assert_allclose(hist["time"], ref.times)
+
+
+def test_bad_output_paths_are_refused_before_any_step(tmp_path):
+    model, kw = _model()
+    (tmp_path / "file").write_text("not a folder")
+    calls = _counting(model)
+    with pytest.raises(fs.InputError, match="output folder .*file/run"):
+        model.run(**kw, output=str(tmp_path / "file" / "run"))
+    with pytest.raises(fs.InputError, match="checkpoint file .*file/c.npz"):
+        model.run(**kw, checkpoint=str(tmp_path / "file" / "c.npz"))
+    (tmp_path / "run").write_text("a file where the series folder goes")
+    with pytest.raises(fs.InputError, match="a file of that name is in the way"):
+        model.run(**kw, output=str(tmp_path / "run"))
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        import os
+
+        if os.geteuid() != 0:  # root writes anywhere
+            with pytest.raises(fs.InputError, match="cannot be written"):
+                model.run(**kw, output=str(ro / "run"))
+    finally:
+        ro.chmod(0o755)
+    assert calls == []

@@ -49,11 +49,12 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from femsand.errors import ConvergenceError, InputError
-from femsand.io.checkpoint import load_checkpoint, save_checkpoint
+from femsand.io.checkpoint import check_writable, load_checkpoint, save_checkpoint
 from femsand.mesh.domain import open_part_weights
 from femsand.run.events import Event, event_configurations
 from femsand.run.history import History
@@ -259,6 +260,12 @@ def run_model(
         raise InputError(f"{type(model).__name__} needs a step: pass dt")
     schedule = Schedule.build(t_end, dt, events, save_at)
     every = _positive_int(checkpoint_every, "checkpoint_every")
+    if output:
+        prefix = Path(output).with_suffix("") if str(output).endswith(".pvd") else Path(output)
+        check_writable(prefix, "output folder", folder=True)
+        check_writable(prefix.with_suffix(".pvd"), "output file")
+    if checkpoint:
+        check_writable(checkpoint, "checkpoint file")
     t_end = schedule.t_end
     dt_min = 1e-10 * t_end
     if dt is None:
