@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import skfem
@@ -99,6 +101,23 @@ def test_ipm_warm_start(disk_open):
     assert np.max(np.abs(warm.x - cold.x)) <= 1e-6 * np.max(np.abs(cold.x))
 
 
+def test_ipm_warm_start_from_a_stored_iterate(disk_open):
+    # the default warm start: the most advanced stored iterate that fits the new step
+    cold = solve_ipm(disk_open)  # nothing to start from: cold, and stores its iterates
+    assert np.isnan(cold.residuals["warm_level"])
+    assert list(cold.state["warm_levels"]) == [1e-2, 1e-3, 1e-4]
+    same = solve_ipm(disk_open, warm=cold)  # the same problem: the deepest level fits
+    assert same.residuals["warm_level"] == 1e-4
+    assert same.iterations < cold.iterations
+    assert np.max(np.abs(same.x - cold.x)) <= 1e-6 * np.max(np.abs(cold.x))
+    # a step whose load changed by 20 %: neither a stored iterate nor the shifted solution
+    # fits (dual residuals 0.17 > 2e-2 and > 0.1), the start is cold
+    other = dataclasses.replace(disk_open, b=1.2 * disk_open.b)
+    moved = solve_ipm(other, warm=cold)
+    assert moved.residuals["warm_start"] == "cold" and np.isnan(moved.residuals["warm_level"])
+    assert moved.iterations == solve_ipm(other, warm_start=False).iterations
+
+
 def test_ipm_superlu_fallback_matches(disk_open, clarabel_refs):
     a = solve_ipm(disk_open, factorization="superlu")
     assert a.residuals["backend"] == "superlu"
@@ -126,7 +145,8 @@ def test_ipm_reuses_pattern_on_same_mesh(disk_open):
     import pickle
 
     first = solve_ipm(disk_open)
-    again = solve_ipm(disk_open, warm=first)
+    # the cold start (warm_start=False): the same iteration on the reused pattern
+    again = solve_ipm(disk_open, warm=first, warm_start=False)
     assert again.state["cache"] is first.state["cache"]
     assert np.max(np.abs(again.x - first.x)) <= 1e-12 * np.max(np.abs(first.x))
     pickle.dumps(again.state)  # checkpointable: the numeric factor is dropped

@@ -196,7 +196,11 @@ def solve_ipm(
     gap_factor: float = 0.1,
     correctors: int = 2,
     centrality: int = 0,
-    warm_start: bool = False,
+    warm_start: bool | str = "iterate",
+    warm_levels: tuple = (1e-2, 1e-3, 1e-4),
+    warm_kappa: float = 2.0,
+    warm_shift: float = 1e-2,
+    warm_shift_max: float = 0.1,
     verbose: bool = False,
 ) -> ProjectionSolution:
     """Solve the projection step with a structure-exploiting primal-dual interior-point method.
@@ -243,11 +247,31 @@ def solve_ipm(
     warm : ProjectionSolution or dict, optional
         A previous solution (or its ``state``).  If it was computed on the same mesh (same
         ``M``, ``Gx``, ``Gy``), its sparsity pattern and symbolic factorisation are reused.
-        Its ``x`` is the starting point only when ``warm_start=True``: on growth runs the
-        previous surface (feasible but on the boundary of many cones) was measured to cost
-        4-5 more iterations than the cold start.
-    warm_start : bool, optional
-        Start from ``warm["x"]`` instead of ``x = 0``.
+        How it starts the iteration is set by ``warm_start``.
+    warm_start : {"iterate", True, False}, optional
+        ``"iterate"`` (default): between the steps of a run only ``b`` changes, so the
+        previous solve's points stay primal feasible and only their dual residual grows,
+        by the change of ``b``.  The start is, in this order of preference: the most
+        advanced iterate the previous solve stored (``warm_levels``) whose dual residual
+        for the new step is below ``warm_kappa`` times its level; else the previous
+        solution pushed into the interior (``warm_shift``) if its dual residual is below
+        ``warm_shift_max``; else the cold start.  Measured on growth runs (20 steps,
+        iterations per step): walled bin 37.1 -> 19.8 at 16k triangles and 58.6 -> 30 at
+        65k, open disc 12.9 -> 10.2 at 16k, no step taking more iterations than the cold
+        start.  ``True``: start from ``warm["x"]`` alone (the previous surface, feasible
+        but on the boundary of many cones, was measured to cost 4-5 more iterations than
+        the cold start).  ``False``: always the cold start ``x = 0``.
+    warm_levels : tuple of float, optional
+        Relative gaps at which the iterate is stored for the next solve: the first iterate
+        whose relative gap and residuals are all below each level (one copy of ``x`` and
+        ``z`` per level).
+    warm_kappa : float, optional
+        A stored iterate of level ``L`` is the start if its dual residual for the new
+        problem is below ``warm_kappa * L``.
+    warm_shift, warm_shift_max : float, optional
+        The shifted start: the previous solution with ``s_T`` and ``z_T`` pushed into their
+        cones by ``warm_shift`` times the cold start's scale (``area k`` and ``zeta``),
+        taken when its dual residual for the new problem is below ``warm_shift_max``.
     factorization : {"auto", "cholmod", "cvxopt", "scikit-sparse", "superlu"}, optional
         Sparse factorisation of H.  "auto" takes CHOLMOD when available.
     step_fraction : float, optional
@@ -278,8 +302,12 @@ def solve_ipm(
         counts the triangular solves), ``residuals`` (``primal``, ``dual``, ``gap`` as used for
         stopping, the problem-level ``stationarity``, ``slope_violation``,
         ``complementarity``, the factorisation ``backend`` and timings) and ``state``
-        (``x``, ``s``, ``z``, ``backend``, ``history`` of the residuals, and ``cache``: the
-        pattern and symbolic factorisation, reused when ``state`` is passed as ``warm``).
+        (``x``, ``s``, ``z``, ``backend``, ``history`` of the residuals, ``cache``: the
+        pattern and symbolic factorisation, reused when ``state`` is passed as ``warm``, and
+        the stored iterates ``warm_levels``, ``warm_x``, ``warm_z`` of the next warm start).
+        ``residuals["warm_start"]`` says how it started (``"cold"``, ``"x"``, ``"shift"`` or
+        ``"iterate"``) and ``residuals["warm_level"]`` the level of the stored iterate (NaN
+        otherwise).
 
     Raises
     ------
@@ -329,25 +357,40 @@ def solve_ipm(
     t_setup = time.perf_counter() - t0
 
     # ---- starting point ------------------------------------------------------------
-    x = None
-    if warm_start:
+    x = s = z = None
+    warm_level, how = np.nan, "cold"
+    if warm_start == "iterate":
+        start = _warm_point(
+            warm_state(warm), problem, cmap, newton, warm_kappa, warm_shift, warm_shift_max
+        )
+        if start is not None:
+            how, warm_level, x, s, z = start
+            if verbose:
+                log.info("ipm warm start: %s (level %.0e)", how, warm_level)
+    elif warm_start:
         wx_ = warm_state(warm).get("x")
         if wx_ is not None and np.shape(wx_) == (n,):
             x = np.array(wx_, dtype=float)
+            how = "x"
     if x is None:
         # x = 0: the support itself where c = 0.  (A least-squares start, (M + A^T A) x =
         # b + A^T h, was measured worse: a point load gives it a spike that costs ~5 extra
         # iterations, more on finer meshes.)
         x = np.zeros(n)
-    s = h - cmap.apply(x)
-    # shift s into the cone where needed, on each triangle's own scale area*k
-    s[0] = np.maximum(s[0], np.hypot(s[1], s[2]) + 0.5 * h[0])
-    # z = zeta e, zeta the expected multiplier size: load to move / domain diameter
-    zeta = np.abs(b - M @ x).sum() / np.sqrt(area.sum())
-    if not np.isfinite(zeta) or zeta <= 0:
-        zeta = 1.0
-    z = np.zeros((3, T))
-    z[0] = zeta
+    if s is None:
+        s = h - cmap.apply(x)
+        # shift s into the cone where needed, on each triangle's own scale area*k
+        s[0] = np.maximum(s[0], np.hypot(s[1], s[2]) + 0.5 * h[0])
+    if z is None:
+        # z = zeta e, zeta the expected multiplier size: load to move / domain diameter
+        zeta = np.abs(b - M @ x).sum() / np.sqrt(area.sum())
+        if not np.isfinite(zeta) or zeta <= 0:
+            zeta = 1.0
+        z = np.zeros((3, T))
+        z[0] = zeta
+    # iterates stored for the next solve's warm start: the first one below each level
+    to_store = sorted(map(float, warm_levels), reverse=True) if warm_start == "iterate" else []
+    stored_levels, stored_x, stored_z = [], None, None
 
     iters = 0
     refine = 0
@@ -363,6 +406,14 @@ def solve_ipm(
         dres = np.linalg.norm(rx) / max(newton.nb, np.linalg.norm(Mx))
         gap_rel = gap / max(abs(float(x @ Mx)), abs(float(b @ x)), 1e-300)
         hist.append((pres, dres, gap_rel))
+        while to_store and iters > 0 and max(gap_rel, dres, pres) <= to_store[0]:
+            if stored_x is None:  # one block for all levels (8 n + 24 T bytes per level)
+                nl = len(to_store)
+                stored_x, stored_z = np.empty((nl, n)), np.empty((nl, 3, T))
+            i = len(stored_levels)
+            stored_levels.append(to_store.pop(0))
+            stored_x[i] = x
+            stored_z[i] = z
         if verbose:
             log.info("ipm %3d  pres %.2e  dres %.2e  gap %.2e", iters, pres, dres, gap_rel)
         if pres <= tol and dres <= tol and gap_rel <= gap_factor * tol:
@@ -450,6 +501,8 @@ def solve_ipm(
         "time_assemble": newton.t_assemble,
         "time_setup": t_setup,
         "status": status,
+        "warm_start": how,
+        "warm_level": float(warm_level),
     }
     if np.all(np.isfinite(x)) and np.all(np.isfinite(lam_out)):
         residuals.update(kkt_residuals(problem, x, lam_out))
@@ -474,5 +527,77 @@ def solve_ipm(
             "backend": fac.backend,
             "history": hist,
             "cache": cache,
+            **_pack_iterates(stored_levels, stored_x, stored_z),
         },
     )
+
+
+def _pack_iterates(levels, xs, zs) -> dict:
+    """The stored iterates as arrays (so that a checkpoint keeps them)."""
+    if not levels:
+        return {}
+    k = len(levels)
+    return {"warm_levels": np.array(levels), "warm_x": xs[:k], "warm_z": zs[:k]}
+
+
+def _warm_point(wst: dict, problem, cmap: ConeMap, newton: _Newton, kappa, shift, shift_max):
+    """The warm start ``(how, level, x, s, z)`` from the previous solve's state, or None
+    (cold start).
+
+    ``how`` is ``"iterate"`` (the most advanced stored iterate whose dual residual for
+    ``problem`` is below ``kappa * level``) or ``"shift"`` (the previous solution, its
+    cones pushed into the interior by ``shift`` times the cold start's scale, if its dual
+    residual is below ``shift_max``).  The cone data (``h``) are the same between the steps
+    of a run, so ``s = h - A x`` is the previous slack; a stored iterate is checked to be
+    interior all the same (then it is a valid start for any problem on the same mesh, only
+    maybe a poor one).
+    """
+    n, T = problem.n, problem.ntri
+    M, b, h = problem.M, problem.b, cmap.h
+    # walls only (no Dirichlet node): the constants are feasible directions (G 1 = 0); the
+    # start is moved along them to the exact minimiser, so that its dual residual, and with
+    # it the volume drift of the answer, has no constant part
+    one = np.ones(n)
+    gscale = max(
+        np.abs(problem.Gx.data).max(initial=0.0), np.abs(problem.Gy.data).max(initial=0.0), 1e-300
+    )
+    const_free = bool(
+        np.abs(problem.Gx @ one).max(initial=0.0) <= 1e-12 * gscale
+        and np.abs(problem.Gy @ one).max(initial=0.0) <= 1e-12 * gscale
+    )
+    m1 = float(one @ (M @ one))
+
+    def prepared(x, z):
+        x = np.array(x, dtype=float)
+        if const_free and m1 > 0:
+            x -= float(one @ (M @ x - b)) / m1
+        Mx = M @ x
+        dres = np.linalg.norm(Mx - b + cmap.transpose(z)) / max(newton.nb, np.linalg.norm(Mx))
+        return x, dres
+
+    levels, xs, zs = wst.get("warm_levels"), wst.get("warm_x"), wst.get("warm_z")
+    if levels is not None and xs is not None and zs is not None:
+        levels = np.atleast_1d(np.asarray(levels, dtype=float))
+        xs, zs = np.asarray(xs), np.asarray(zs)
+        if xs.shape == (levels.size, n) and zs.shape == (levels.size, 3, T):
+            for i in np.argsort(levels):  # the most advanced (smallest level) first
+                L, z = float(levels[i]), zs[i]
+                x, dres = prepared(xs[i], z)
+                if dres > kappa * L:
+                    continue
+                s = h - cmap.apply(x)
+                if np.all(s[0] > np.hypot(s[1], s[2])) and np.all(z[0] > np.hypot(z[1], z[2])):
+                    return "iterate", L, x, s, np.array(z, dtype=float)
+    xp, zp = wst.get("x"), wst.get("z")
+    if xp is None or zp is None or np.shape(xp) != (n,) or np.shape(zp) != (T, 3):
+        return None
+    z = np.array(zp, dtype=float).T.copy()
+    x, dres = prepared(xp, z)
+    if not dres <= shift_max:
+        return None
+    s = h - cmap.apply(x)
+    s[0] = np.maximum(s[0], np.hypot(s[1], s[2])) + shift * h[0]
+    # zeta of the cold start (x = 0); the shift of z0 leaves A^T z unchanged
+    zeta = np.abs(b).sum() / np.sqrt(problem.area.sum())
+    z[0] = np.maximum(z[0], np.hypot(z[1], z[2])) + shift * (zeta if zeta > 0 else 1.0)
+    return "shift", np.nan, x, s, z
