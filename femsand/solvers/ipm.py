@@ -197,7 +197,7 @@ def solve_ipm(
     correctors: int = 2,
     centrality: int = 0,
     warm_start: bool | str = "iterate",
-    warm_levels: tuple = (1e-2, 1e-3, 1e-4),
+    warm_levels: tuple = (1e-2, 1e-3),
     warm_kappa: float = 2.0,
     warm_shift: float = 1e-2,
     warm_shift_max: float = 0.1,
@@ -264,7 +264,10 @@ def solve_ipm(
     warm_levels : tuple of float, optional
         Relative gaps at which the iterate is stored for the next solve: the first iterate
         whose relative gap and residuals are all below each level (one copy of ``x`` and
-        ``z`` per level).
+        ``z`` per level: 30 MB on 1M triangles).  On the bin and disc growth runs the
+        next steps started from the 1e-2 and 1e-3 iterates, never from a 1e-4 one;
+        single-precision copies cost a 16k-triangle bin run 1.6 iterations per step
+        (nearly degenerate cones no longer pass the interior test).
     warm_kappa : float, optional
         A stored iterate of level ``L`` is the start if its dual residual for the new
         problem is below ``warm_kappa * L``.
