@@ -36,6 +36,7 @@ from femsand.mesh.domain import Domain
 from femsand.models.bcre import BCREModel, BCREResult
 from femsand.models.variational import VariationalModel, VariationalResult
 from femsand.run.events import Event
+from femsand.run.results import RunResult
 from femsand.viz import animate, plot_history, plot_profile, plot_surface
 
 __version__ = "0.1.0"
@@ -46,6 +47,7 @@ __all__ = [
     "VariationalResult",
     "BCREModel",
     "BCREResult",
+    "RunResult",
     "Source",
     "PointSource",
     "DiskSource",
