@@ -205,7 +205,7 @@ def solve_al(
         A previous solution or its ``state``: ``x`` and ``lam`` are the starting point,
         and ``cache`` (same mesh) the sparsity pattern and symbolic factorisation.
         Without ``x`` the start is the unconstrained minimiser ``M^-1 b``.
-    factorization : {"auto", "cholmod", "cvxopt", "scikit-sparse", "superlu"}, optional
+    factorization : {"auto", "cholmod", "cvxopt", "sksparse", "superlu"}, optional
         Sparse factorisation of ``H``.
     inner_ratio : float, optional
         Multiplier update once ``stationarity <= inner_ratio * constraint residual``.

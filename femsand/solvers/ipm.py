@@ -275,7 +275,7 @@ def solve_ipm(
         The shifted start: the previous solution with ``s_T`` and ``z_T`` pushed into their
         cones by ``warm_shift`` times the cold start's scale (``area k`` and ``zeta``),
         taken when its dual residual for the new problem is below ``warm_shift_max``.
-    factorization : {"auto", "cholmod", "cvxopt", "scikit-sparse", "superlu"}, optional
+    factorization : {"auto", "cholmod", "cvxopt", "sksparse", "superlu"}, optional
         Sparse factorisation of H.  "auto" takes CHOLMOD when available.
     step_fraction : float, optional
         Fraction of the step to the cone boundary taken.

@@ -33,7 +33,7 @@ __all__ = ["cholmod_available", "HAssembler", "Factor", "NewtonCache"]
 #: wheels carry CHOLMOD for Linux, macOS and Windows (measured faster here than
 #: scikit-sparse with METIS: 1.09 s against 1.66 s for a 525k-node numeric
 #: factorisation); scikit-sparse needs SuiteSparse from the system.
-CHOLMOD_BINDINGS = ("cvxopt", "scikit-sparse")
+CHOLMOD_BINDINGS = ("cvxopt", "sksparse")
 
 
 def _binding_available(name: str) -> bool:
@@ -223,9 +223,9 @@ class Factor:
 
     Parameters
     ----------
-    backend : {"auto", "cholmod", "cvxopt", "scikit-sparse", "superlu"}
+    backend : {"auto", "cholmod", "cvxopt", "sksparse", "superlu"}
         ``"cholmod"`` takes the first importable binding of :data:`CHOLMOD_BINDINGS`;
-        ``"cvxopt"`` and ``"scikit-sparse"`` name one; ``"auto"`` is ``"cholmod"`` when
+        ``"cvxopt"`` and ``"sksparse"`` name one; ``"auto"`` is ``"cholmod"`` when
         a binding imports and SuperLU (symmetric mode, minimum degree) otherwise.
         CHOLMOD is given the lower triangle and keeps its symbolic analysis between
         factorisations.
@@ -235,15 +235,14 @@ class Factor:
         if backend not in ("auto", "cholmod", "superlu") + CHOLMOD_BINDINGS:
             raise ValueError(
                 f"unknown factorisation backend {backend!r}; expected 'auto', "
-                f"'cholmod', 'cvxopt', 'scikit-sparse' or 'superlu'"
+                f"'cholmod', 'cvxopt', 'sksparse' or 'superlu'"
             )
         binding = None
         if backend in ("auto", "cholmod"):
             binding = cholmod_binding()
             if binding is None and backend == "cholmod":
                 raise ImportError(
-                    "no CHOLMOD binding imports: install cvxopt "
-                    "(pip install cvxopt) or scikit-sparse"
+                    "no CHOLMOD binding imports: install cvxopt (pip install cvxopt) or sksparse"
                 )
         elif backend in CHOLMOD_BINDINGS:
             if not _binding_available(backend):
@@ -274,7 +273,7 @@ class Factor:
         with flush_subnormals():
             if self.binding == "cvxopt":
                 self._factor_cvxopt(H, shift)
-            elif self.binding == "scikit-sparse":
+            elif self.binding == "sksparse":
                 from sksparse import cholmod
 
                 if self._f is None:
@@ -338,7 +337,7 @@ class Factor:
                 B = cvxopt.matrix(np.array(rhs, dtype=float, order="F"))
                 cholmod.solve(self._f, B)
                 out = np.array(B).reshape(np.shape(rhs))
-            elif self.binding == "scikit-sparse":
+            elif self.binding == "sksparse":
                 out = self._f(rhs)
             else:
                 out = self._f.solve(rhs)
