@@ -198,7 +198,7 @@ def solve_ipm(
     centrality: int = 0,
     warm_start: bool | str = "iterate",
     warm_levels: tuple = (1e-2, 1e-3),
-    warm_kappa: float = 2.0,
+    warm_kappa: float = 3.0,
     warm_shift: float = 1e-2,
     warm_shift_max: float = 0.1,
     verbose: bool = False,
@@ -251,16 +251,18 @@ def solve_ipm(
     warm_start : {"iterate", True, False}, optional
         ``"iterate"`` (default): between the steps of a run only ``b`` changes, so the
         previous solve's points stay primal feasible and only their dual residual grows,
-        by the change of ``b``.  The start is, in this order of preference: the most
-        advanced iterate the previous solve stored (``warm_levels``) whose dual residual
-        for the new step is below ``warm_kappa`` times its level; else the previous
-        solution pushed into the interior (``warm_shift``) if its dual residual is below
-        ``warm_shift_max``; else the cold start.  Measured on growth runs (20 steps,
-        iterations per step): walled bin 37.1 -> 19.8 at 16k triangles and 58.6 -> 30 at
-        65k, open disc 12.9 -> 10.2 at 16k, no step taking more iterations than the cold
-        start.  ``True``: start from ``warm["x"]`` alone (the previous surface, feasible
-        but on the boundary of many cones, was measured to cost 4-5 more iterations than
-        the cold start).  ``False``: always the cold start ``x = 0``.
+        by the change of ``b``.  The start is the first that fits of: an iterate the
+        previous solve stored (``warm_levels``) of level below ``warm_shift`` whose dual
+        residual for the new step is below ``warm_kappa`` times its level; the previous
+        solution pushed into the interior by ``warm_shift``, if its dual residual is below
+        ``warm_shift_max`` and at most 1 % of its cones are off-centre (nearly degenerate
+        cones, critical slope with almost no flux, make it a poor start); a stored iterate
+        of a higher level; the cold start.  Measured on 20-step growth runs (iterations per
+        step, mean): walled bin 23.8 -> 14.9 (4k triangles), 37.1 -> 19.4 (16k), 58.6 ->
+        30.9 (65k); open disc 12.6 -> 11.4, 12.9 -> 10.3, 16.6 -> 13.0; no step took more
+        iterations than with the cold start.  ``True``: start from ``warm["x"]`` alone (the
+        previous surface, feasible but on the boundary of many cones, was measured to cost
+        4-5 more iterations than the cold start).  ``False``: always the cold start.
     warm_levels : tuple of float, optional
         Relative gaps at which the iterate is stored for the next solve: the first iterate
         whose relative gap and residuals are all below each level (one copy of ``x`` and
@@ -269,12 +271,12 @@ def solve_ipm(
         single-precision copies cost a 16k-triangle bin run 1.6 iterations per step
         (nearly degenerate cones no longer pass the interior test).
     warm_kappa : float, optional
-        A stored iterate of level ``L`` is the start if its dual residual for the new
-        problem is below ``warm_kappa * L``.
+        A stored iterate of level ``L`` is a start if its dual residual for the new problem
+        is below ``warm_kappa * L``.
     warm_shift, warm_shift_max : float, optional
         The shifted start: the previous solution with ``s_T`` and ``z_T`` pushed into their
-        cones by ``warm_shift`` times the cold start's scale (``area k`` and ``zeta``),
-        taken when its dual residual for the new problem is below ``warm_shift_max``.
+        cones by ``warm_shift`` times the cold start's scale (``area k`` and ``zeta``); a
+        candidate if its dual residual for the new problem is below ``warm_shift_max``.
     factorization : {"auto", "cholmod", "cvxopt", "sksparse", "superlu"}, optional
         Sparse factorisation of H.  "auto" takes CHOLMOD when available.
     step_fraction : float, optional
@@ -547,13 +549,15 @@ def _warm_point(wst: dict, problem, cmap: ConeMap, newton: _Newton, kappa, shift
     """The warm start ``(how, level, x, s, z)`` from the previous solve's state, or None
     (cold start).
 
-    ``how`` is ``"iterate"`` (the most advanced stored iterate whose dual residual for
-    ``problem`` is below ``kappa * level``) or ``"shift"`` (the previous solution, its
-    cones pushed into the interior by ``shift`` times the cold start's scale, if its dual
-    residual is below ``shift_max``).  The cone data (``h``) are the same between the steps
-    of a run, so ``s = h - A x`` is the previous slack; a stored iterate is checked to be
-    interior all the same (then it is a valid start for any problem on the same mesh, only
-    maybe a poor one).
+    Candidates, in this order: a stored iterate of level below ``shift`` whose dual residual
+    for ``problem`` is below ``kappa * level`` (the most advanced first); the previous
+    solution with its cones pushed into the interior by ``shift`` times the cold start's
+    scale (``"shift"``), if its dual residual is below ``shift_max`` and at most 1 % of its
+    scaled eigenvalues are off-centre (``lambda_i^2 < 0.01 mu``: many nearly degenerate
+    cones, critical slope with almost no flux, make it a poor start); a stored iterate of
+    level ``shift`` or above.  The cone data (``h``) are the same between the steps of a
+    run, so ``s = h - A x`` is the previous slack; it is checked to be interior all the same
+    (then it is a valid start for any problem on the same mesh, only maybe a poor one).
     """
     n, T = problem.n, problem.ntri
     M, b, h = problem.M, problem.b, cmap.h
@@ -578,29 +582,49 @@ def _warm_point(wst: dict, problem, cmap: ConeMap, newton: _Newton, kappa, shift
         dres = np.linalg.norm(Mx - b + cmap.transpose(z)) / max(newton.nb, np.linalg.norm(Mx))
         return x, dres
 
+    def interior(v):
+        return bool(np.all(v[0] > np.hypot(v[1], v[2])))
+
+    stored = []
     levels, xs, zs = wst.get("warm_levels"), wst.get("warm_x"), wst.get("warm_z")
     if levels is not None and xs is not None and zs is not None:
         levels = np.atleast_1d(np.asarray(levels, dtype=float))
         xs, zs = np.asarray(xs), np.asarray(zs)
         if xs.shape == (levels.size, n) and zs.shape == (levels.size, 3, T):
-            for i in np.argsort(levels):  # the most advanced (smallest level) first
-                L, z = float(levels[i]), zs[i]
-                x, dres = prepared(xs[i], z)
-                if dres > kappa * L:
-                    continue
-                s = h - cmap.apply(x)
-                if np.all(s[0] > np.hypot(s[1], s[2])) and np.all(z[0] > np.hypot(z[1], z[2])):
-                    return "iterate", L, x, s, np.array(z, dtype=float)
-    xp, zp = wst.get("x"), wst.get("z")
-    if xp is None or zp is None or np.shape(xp) != (n,) or np.shape(zp) != (T, 3):
+            stored = [(float(levels[i]), xs[i], zs[i]) for i in np.argsort(levels)]
+
+    def from_stored(deep: bool):
+        for L, xw, z in stored:  # the most advanced (smallest level) first
+            if (L < shift) != deep:
+                continue
+            x, dres = prepared(xw, z)
+            if dres > kappa * L:
+                continue
+            s = h - cmap.apply(x)
+            if interior(s) and interior(z):
+                return "iterate", L, x, s, np.array(z, dtype=float)
         return None
-    z = np.array(zp, dtype=float).T.copy()
-    x, dres = prepared(xp, z)
-    if not dres <= shift_max:
-        return None
-    s = h - cmap.apply(x)
-    s[0] = np.maximum(s[0], np.hypot(s[1], s[2])) + shift * h[0]
-    # zeta of the cold start (x = 0); the shift of z0 leaves A^T z unchanged
-    zeta = np.abs(b).sum() / np.sqrt(problem.area.sum())
-    z[0] = np.maximum(z[0], np.hypot(z[1], z[2])) + shift * (zeta if zeta > 0 else 1.0)
-    return "shift", np.nan, x, s, z
+
+    def shifted():
+        xp, zp = wst.get("x"), wst.get("z")
+        if xp is None or zp is None or np.shape(xp) != (n,) or np.shape(zp) != (T, 3):
+            return None
+        z = np.array(zp, dtype=float).T.copy()
+        x, dres = prepared(xp, z)
+        if not dres <= shift_max:
+            return None
+        s = h - cmap.apply(x)
+        s[0] = np.maximum(s[0], np.hypot(s[1], s[2])) + shift * h[0]
+        # zeta of the cold start (x = 0); the shift of z0 leaves A^T z unchanged
+        zeta = np.abs(b).sum() / np.sqrt(problem.area.sum())
+        z[0] = np.maximum(z[0], np.hypot(z[1], z[2])) + shift * (zeta if zeta > 0 else 1.0)
+        with np.errstate(all="ignore"):
+            lam = NTScaling(s, z).lam
+        mu = float(np.vdot(s, z)) / T
+        nl = np.hypot(lam[1], lam[2])
+        off = np.count_nonzero((lam[0] - nl) ** 2 < 0.01 * mu) / T
+        if not (np.all(np.isfinite(lam)) and off <= 0.01):
+            return None
+        return "shift", np.nan, x, s, z
+
+    return from_stored(True) or shifted() or from_stored(False)
