@@ -199,7 +199,8 @@ class VariationalModel(EngineModel):
         self.mass, self.region = mass, region
         self.space: P1Space = p1_space(domain.mesh)
         S = self.space
-        self.M = S.M if mass == "consistent" else sp.diags(S.node_volumes()).tocsr()
+        self._volumes = S.node_volumes()  # lumped mass, also the area a region seed covers
+        self.M = S.M if mass == "consistent" else sp.diags(self._volumes).tocsr()
         self.h0 = nodal_field(support, S, "support")
         self.solver = auto_solver(domain.nnodes) if solver == "auto" else solver
         self.tol = tol if tol is not None else DEFAULT_TOL[self.solver]
@@ -225,6 +226,8 @@ class VariationalModel(EngineModel):
         self.domain, self.k, self.source = cfg.domain, cfg.k, cfg.source
         S, n = self.space, self.space.nnodes
         self.fixed = cfg.domain.open_nodes
+        self._open_mask = np.zeros(n, dtype=bool)
+        self._open_mask[self.fixed] = True
         free = np.ones(n, dtype=bool)
         free[self.fixed] = False
         self.free = np.nonzero(free)[0]
@@ -353,9 +356,6 @@ class VariationalModel(EngineModel):
         regions that failed their certificate; None instead of the step when the region
         would cover half of the mesh or the certificate failed three times."""
         S, M, mesh = self.space, self.M, self.space.mesh
-        n = h.size
-        open_mask = np.zeros(n, dtype=bool)
-        open_mask[self.fixed] = True
         vol = float(dt * F.sum())
         seed = self._seed | (F > 0)
         if not seed.any():
@@ -373,14 +373,14 @@ class VariationalModel(EngineModel):
         # how far the step's sand can get: at most the radius of the cone holding all of
         # it, and about V / (k |seed area|) where it spreads over an existing pile
         kmin = float(self.k.min())
-        seed_area = float(S.node_volumes()[seed].sum())
+        seed_area = float(self._volumes[seed].sum())
         delta = 0.0
         if vol > 0:
             delta = min(1.25 * np.cbrt(3.0 * vol / (np.pi * kmin)), 1.5 * vol / (kmin * seed_area))
             delta *= self._halo
         for retry in range(3):
             mask = region.grow(mesh.p, mesh.t, seed, delta)
-            reg = region.region_of(mesh.t, mask, open_mask)
+            reg = region.region_of(mesh.t, mask, self._open_mask)
             if reg.free.size > 0.5 * self.free.size:
                 return None, retry
             h_new, lam, sol = self._solve_region(h, F, dt, reg, warm)

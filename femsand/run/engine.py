@@ -173,10 +173,9 @@ def _restore(path, model, schedule: Schedule, parts: list[str], fresh: dict):
         )
     snapshots = []
     if "snap:t" in d:
-        cols = [d["snap:t"].tolist()] + [
-            list(d[f"snap:{i}"])
-            for i in range(1, 1 + sum(k.startswith("snap:") and k != "snap:t" for k in d))
-        ]
+        cols = [d["snap:t"].tolist()]
+        while f"snap:{len(cols)}" in d:
+            cols.append(list(d[f"snap:{len(cols)}"]))
         snapshots = [tuple(s) for s in zip(*cols)]
     memory = {k[7:]: v for k, v in d.items() if k.startswith("memory:")}
     entries = (
