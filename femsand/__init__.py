@@ -20,7 +20,15 @@ Typical use::
 
 from femsand.analysis import analytic, diagnostics
 from femsand.analysis.refinement import RefinementTable, refinement_study
-from femsand.errors import BoundaryError, ConvergenceError, FemsandError, InputError, MeshError
+from femsand.errors import (
+    BoundaryError,
+    ConvergenceError,
+    FemsandError,
+    InputError,
+    Interrupted,
+    MeshError,
+    OutputError,
+)
 from femsand.inputs.sources import (
     DiskSource,
     FunctionSource,
@@ -63,6 +71,8 @@ __all__ = [
     "MeshError",
     "BoundaryError",
     "ConvergenceError",
+    "OutputError",
+    "Interrupted",
     "plot_surface",
     "plot_profile",
     "plot_history",

@@ -190,13 +190,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--wall", default="wall", help="wall boundary group (default 'wall')")
     p.set_defaults(func=_info)
     args = parser.parse_args(argv)
-    from femsand.errors import FemsandError
+    from femsand.errors import FemsandError, Interrupted
 
     try:
         return args.func(args)
     except (FemsandError, FileNotFoundError, ImportError) as exc:
         print(f"femsand: error: {exc}", file=sys.stderr)
         return 2
+    except Interrupted as exc:  # SIGINT / SIGTERM: the checkpoint holds the last step
+        print(f"femsand: {exc}", file=sys.stderr)
+        if exc.checkpoint and args.command == "run":
+            out = f" --out {args.out}" if args.out else ""
+            print(f"femsand: continue with: femsand run {args.case}{out} --resume", file=sys.stderr)
+        return exc.exit_status
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from femsand.io.vtk import atomic_write_text
+from femsand.io.files import atomic_write_text
 
 __all__ = ["write_history_csv"]
 

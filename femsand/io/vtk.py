@@ -13,11 +13,7 @@ from xml.sax.saxutils import quoteattr
 import meshio
 import numpy as np
 
-
-def atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+from femsand.io.files import atomic_path, atomic_write_text
 
 
 def pad3(v: np.ndarray) -> np.ndarray:
@@ -48,9 +44,8 @@ def write_vtu(
         for k, v in cell_data.items()
     }
     mesh = meshio.Mesh(pts, [("triangle", np.ascontiguousarray(t.T))], point_data=pd, cell_data=cd)
-    tmp = path.with_name(path.name + ".tmp")
-    meshio.write(tmp, mesh, file_format="vtu")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        meshio.write(tmp, mesh, file_format="vtu")
 
 
 class SeriesWriter:
@@ -79,6 +74,8 @@ class SeriesWriter:
         #: (time, relative file) of every step written; a resumed run passes the
         #: entries of its checkpoint and continues the numbering after them
         self.entries: list[tuple[float, str]] = list(entries or [])
+        #: how many of them the PVD on disk lists (a failed write leaves it behind)
+        self.listed = len(self.entries)
         self.folder.mkdir(parents=True, exist_ok=True)
 
     def write(self, time: float, point_data: dict, cell_data: dict) -> Path:
@@ -103,6 +100,7 @@ class SeriesWriter:
                 "  <Collection>\n" + rows + "\n  </Collection>\n</VTKFile>\n"
             ),
         )
+        self.listed = len(self.entries)
 
 
 def read_pvd(path: str | os.PathLike) -> list[tuple[float, Path]]:

@@ -6,8 +6,6 @@ is impermeable (``m dh/dn = 0``).  Every boundary facet belongs to exactly one o
 
 from __future__ import annotations
 
-import contextlib
-import io
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -136,17 +134,12 @@ class Domain:
             ``"wall"`` group and ``wall`` is left at its default, the rest of the
             boundary is taken as wall (an all-open mesh then loads as all open).
         """
-        import meshio
         from skfem.io.meshio import from_meshio
 
+        from femsand.mesh.reading import read_mesh_file
+
         path = Path(path)
-        if not path.is_file():
-            raise MeshError(f"mesh file not found: {path}")
-        try:
-            with contextlib.redirect_stdout(io.StringIO()):  # meshio's gmsh reader prints
-                m = meshio.read(path)
-        except (Exception, SystemExit) as exc:  # meshio raises many types, even SystemExit
-            raise MeshError(f"cannot read mesh file {path}: {exc}") from exc
+        m = read_mesh_file(path)
         kinds = {c.type for c in m.cells}
         if "triangle" not in kinds:
             raise MeshError(

@@ -411,6 +411,10 @@ class BCREModel(EngineModel):
     def snapshot(self, state: dict) -> tuple:
         return state["h"].copy(), state["m"].copy()
 
+    def parameters(self) -> dict:
+        """Inputs besides mesh, support, ``k`` and source that a checkpoint must match."""
+        return {"nu": self.nu, "lam": self.lam, "eps_h": self.eps_h, "eps_m": self.eps_m}
+
     def solver_memory(self) -> dict:
         """Where the reused Newton matrix was built (a resumed run rebuilds it there)."""
         if self._lu is None or self._lu_at is None:

@@ -475,6 +475,10 @@ class VariationalModel(EngineModel):
     def snapshot(self, state: dict) -> tuple:
         return (state["h"].copy(),)
 
+    def parameters(self) -> dict:
+        """Inputs besides mesh, support, ``k`` and source that a checkpoint must match."""
+        return {"mass": self.mass}
+
     def solver_memory(self) -> dict:
         mem = {k: v for k, v in (self._warm or {}).items() if isinstance(v, np.ndarray)}
         if self._seed is not None:

@@ -46,6 +46,7 @@ accumulates both, in total and per open boundary part.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -53,13 +54,17 @@ from pathlib import Path
 
 import numpy as np
 
-from femsand.errors import ConvergenceError, InputError
-from femsand.io.checkpoint import check_writable, load_checkpoint, save_checkpoint
+from femsand.errors import ConvergenceError, InputError, Interrupted, OutputError
+from femsand.io.checkpoint import load_checkpoint, save_checkpoint
+from femsand.io.files import check_writable
+from femsand.io.lock import RunLock
 from femsand.mesh.domain import open_part_weights
 from femsand.run.events import Event, event_configurations
+from femsand.run.fingerprint import fingerprint, mismatches
 from femsand.run.history import History
 from femsand.run.results import RunResult
 from femsand.run.schedule import AdaptiveSteps, FixedSteps, Schedule
+from femsand.run.signals import StopRequests, is_stop
 from femsand.run.trackers import CallbackTracker, CheckpointTracker, ProgressTracker, SeriesTracker
 
 __all__ = ["StepOutcome", "RunState", "run_model", "EngineModel"]
@@ -117,6 +122,9 @@ class RunState:
     snapshots: list = field(default_factory=list)
     series: SeriesTracker | None = None
     finished: bool = False
+    fingerprint: dict = field(default_factory=dict)
+    #: (time, accepted steps, path) of the last checkpoint written
+    saved: tuple | None = None
 
     @property
     def t(self) -> float:
@@ -125,6 +133,7 @@ class RunState:
     def save(self, path) -> None:
         """Write a checkpoint of the last complete step (atomically)."""
         data = {
+            **self.fingerprint,
             "model": np.array(type(self.model).__name__),
             "t": self.t,
             "step": self.step,
@@ -142,15 +151,43 @@ class RunState:
             data["pvd_times"] = np.array([e[0] for e in entries])
             data["pvd_files"] = np.array([e[1] for e in entries], dtype=str)
         save_checkpoint(path, data)
+        self.saved = (self.t, self.history.accepted, str(path))
+
+    def try_save(self, path) -> str | None:
+        """:meth:`save`, reporting a failure to write (a full disk) instead of raising."""
+        try:
+            self.save(path)
+        except OSError as exc:
+            reason = getattr(exc, "reason", None) or exc.strerror or str(exc)
+            return (
+                f"updating the checkpoint {path} to step {self.history.accepted} failed ({reason})"
+            )
+        return None
+
+    def kept(self) -> str:
+        """What the files on disk hold: the series, the history CSV, the checkpoint."""
+        parts = []
+        if self.series is not None:
+            parts.append(self.series.kept())
+        if self.saved is not None:
+            t, n, path = self.saved
+            parts.append(f"the checkpoint {path} holds step {n} (t = {t:.6g})")
+        return "; ".join(parts) if parts else "no output or checkpoint was requested"
 
 
-def _restore(path, model, schedule: Schedule, parts: list[str], fresh: dict):
+def _restore(path, model, schedule: Schedule, parts: list[str], fresh: dict, prints: dict):
     """History, state, snapshots, step size, solver memory and series entries of a
-    checkpoint, checked against the model and the schedule."""
+    checkpoint, checked against the model (its fingerprint) and the schedule."""
     d = load_checkpoint(path)
     if "model" not in d or str(d["model"]) != type(model).__name__:
         what = str(d["model"]) if "model" in d else "another program"
         raise InputError(f"checkpoint {path} was written by {what}, not {type(model).__name__}")
+    differ = mismatches(d, prints)
+    if differ:
+        raise InputError(
+            f"checkpoint {path} was written for another {', '.join(differ)} than this "
+            f"{type(model).__name__} has; resume with the model that wrote it"
+        )
     state = {k[6:]: v for k, v in d.items() if k.startswith("state:")}
     for k, v in fresh.items():
         if k not in state or state[k].shape != v.shape:
@@ -259,6 +296,7 @@ def run_model(
         raise InputError(f"{type(model).__name__} needs a step: pass dt")
     schedule = Schedule.build(t_end, dt, events, save_at)
     every = _positive_int(checkpoint_every, "checkpoint_every")
+    prefix = None
     if output:
         prefix = Path(output).with_suffix("") if str(output).endswith(".pvd") else Path(output)
         check_writable(prefix, "output folder", folder=True)
@@ -276,111 +314,159 @@ def run_model(
         names.update(dict.fromkeys(open_part_weights(dom)))
     parts = list(names)
 
-    model.configure(model.initial_configuration)
-    model.begin_run()
-    state = model.initial_state()
-    history = History(parts)
-    history.start(0.0, model.record(state))
-    run = RunState(
-        model=model, schedule=schedule, state=state, history=history, step=control.first()
-    )
-    pending = list(configs)
-    memory, entries = {}, None
-    if resume is not None:
-        (run.state, run.history, run.snapshots, run.step, memory, entries) = _restore(
-            resume, model, schedule, parts, state
-        )
-        run.step = min(run.step, control.first()) if dt is not None else run.step
-        tol = 1e-9 * run.step
-        while pending and pending[0][0].time < run.t - tol:  # passed: applied already
-            model.configure(pending.pop(0)[1])
-        model.restore_solver_memory(memory)
-    trackers = []
-    if output:
-        run.series = SeriesTracker(output, model.space.mesh, entries)
-        trackers.append(run.series)
-    if checkpoint:
-        trackers.append(CheckpointTracker(checkpoint, every))
-    if callback is not None:
-        trackers.append(CallbackTracker(callback))
-    trackers.append(ProgressTracker(t_end, progress, desc=model.name))
-    imark = schedule.index_after(run.t)
-    tic = time.perf_counter()
-    try:
-        for tr in trackers:
-            tr.start(run)
-        weights = open_part_weights(model.domain)
-        while imark < schedule.marks.size:
-            t = run.t
-            while pending and pending[0][0].time <= t + 1e-9 * run.step:
-                model.configure(pending.pop(0)[1])
-                weights = open_part_weights(model.domain)
-            target = float(schedule.marks[imark])
-            tau = min(run.step, target - t)
-            if target - t - tau < 1e-3 * tau:  # do not leave a sliver before a mark
-                tau = target - t
-            t0 = time.perf_counter()
-            try:
-                outcome = model.advance(run.state, t, tau, estimate=dt is None)
-            except ConvergenceError as exc:
-                if checkpoint:
-                    run.save(checkpoint)
-                raise ConvergenceError(
-                    f"step {run.history.accepted + 1} (t = {t:.6g} -> {t + tau:.6g}, "
-                    f"dt = {tau:.3g}): {exc}",
-                    residual=exc.residual,
-                    iterations=exc.iterations,
-                ) from exc
-            seconds = time.perf_counter() - t0
-            run.history.attempt(outcome)
-            if not outcome.converged or (dt is None and outcome.error > 1.0):
-                run.history.reject()
-                run.step = control.rejected(tau, outcome.converged, outcome.error)
-                if run.step < dt_min:
-                    if checkpoint:
-                        run.save(checkpoint)  # the last good state
-                    what = (
-                        "the solver did not converge"
-                        if not outcome.converged
-                        else f"error estimate {outcome.error:.3g} > 1"
-                    )
-                    raise ConvergenceError(
-                        f"step {run.history.accepted + 1} from t = {t:.6g} with dt = "
-                        f"{tau:.3g} failed ({what}; residual {outcome.residual:.3e} after "
-                        f"{outcome.iterations} iterations) and the next step would be below "
-                        f"dt_min = {dt_min:.2g}",
-                        residual=outcome.residual,
-                        iterations=outcome.iterations,
-                    )
-                continue
-            landed = tau == target - t
-            t_new = target if landed else t + tau
-            run.state = outcome.state
-            run.history.accept(t_new, tau, outcome, weights, seconds, model.record(run.state))
-            if landed:
-                if schedule.is_save_time(t_new):
-                    run.snapshots.append((t_new, *model.snapshot(run.state)))
-                imark += 1
-            run.step = control.accepted(run.step, tau, outcome.error, landed)
-            run.finished = imark == schedule.marks.size
-            for tr in trackers:
-                tr.after_step(run, outcome)
-    except KeyboardInterrupt:
-        if checkpoint:
-            run.save(checkpoint)
-        raise
-    finally:
-        for tr in trackers:
-            tr.close()
+    with contextlib.ExitStack() as stack:
+        for target, what in ((prefix, "output"), (checkpoint, "checkpoint")):
+            if target:  # one run per output: refused before any work
+                lock = RunLock(target, what)
+                lock.acquire()
+                stack.callback(lock.release)
+        stack.callback(model.configure, model.initial_configuration)
         model.configure(model.initial_configuration)
-    arrays = run.history.arrays()
+        model.begin_run()
+        state = model.initial_state()
+        history = History(parts)
+        history.start(0.0, model.record(state))
+        run = RunState(
+            model=model,
+            schedule=schedule,
+            state=state,
+            history=history,
+            step=control.first(),
+            fingerprint=fingerprint(model),
+        )
+        pending = list(configs)
+        entries = None
+        if resume is not None:
+            (run.state, run.history, run.snapshots, run.step, memory, entries) = _restore(
+                resume, model, schedule, parts, state, run.fingerprint
+            )
+            run.step = min(run.step, control.first()) if dt is not None else run.step
+            tol = 1e-9 * run.step
+            while pending and pending[0][0].time < run.t - tol:  # passed: applied already
+                model.configure(pending.pop(0)[1])
+            model.restore_solver_memory(memory)
+        trackers = []
+        stack.callback(_close, trackers)
+        if output:
+            run.series = SeriesTracker(output, model.space.mesh, entries)
+            trackers.append(run.series)
+        if checkpoint:
+            trackers.append(CheckpointTracker(checkpoint, every))
+        if callback is not None:
+            trackers.append(CallbackTracker(callback))
+        trackers.append(ProgressTracker(t_end, progress, desc=model.name))
+        stops = stack.enter_context(StopRequests())
+        tic = time.perf_counter()
+        try:
+            _notify(trackers, "start", run, checkpoint)
+            _integrate(run, pending, control, trackers, stops, dt, checkpoint)
+        except BaseException as exc:
+            name = is_stop(exc)
+            if name is None:
+                raise
+            note = run.try_save(checkpoint) if checkpoint else None
+            raise Interrupted(
+                name,
+                run.t,
+                run.history.accepted,
+                run.saved[2] if run.saved else None,
+                run.kept() + (f"; {note}" if note else ""),
+            ) from None
     return model.make_result(
-        **arrays,
+        **run.history.arrays(),
         state=run.state,
         snapshots=run.snapshots,
         seconds=time.perf_counter() - tic,
         output=run.series.pvd if run.series else None,
     )
+
+
+def _close(trackers) -> None:
+    for tr in trackers:
+        tr.close()
+
+
+def _notify(trackers, method: str, run: RunState, checkpoint, *args) -> None:
+    """Call every tracker's ``method``; an output write that fails (a full disk) stops
+    the run with an :class:`OutputError` saying what the files on disk hold, after a
+    last attempt to checkpoint the state if the checkpoint was not what failed."""
+    for tr in trackers:
+        try:
+            getattr(tr, method)(run, *args)
+        except OutputError as exc:
+            note = None
+            if checkpoint and not isinstance(tr, CheckpointTracker):
+                note = run.try_save(checkpoint)
+            raise OutputError(
+                f"{exc}; the run stopped at t = {run.t:.6g} after {run.history.accepted} "
+                f"steps. Kept: {run.kept()}" + (f"; {note}" if note else "") + ". Free space "
+                "(or mend the folder) and "
+                + ("resume from the checkpoint" if run.saved else "start the run again"),
+                exc.path,
+                exc.reason,
+            ) from exc
+
+
+def _integrate(run: RunState, pending, control, trackers, stops, dt, checkpoint) -> None:
+    """The time loop: steps (retried smaller when they fail), events, marks, trackers."""
+    model, schedule = run.model, run.schedule
+    dt_min = control.dt_min
+    imark = schedule.index_after(run.t)
+    weights = open_part_weights(model.domain)
+    while imark < schedule.marks.size:
+        stops.check()  # a stop request deferred while the last step was recorded
+        t = run.t
+        while pending and pending[0][0].time <= t + 1e-9 * run.step:
+            model.configure(pending.pop(0)[1])
+            weights = open_part_weights(model.domain)
+        target = float(schedule.marks[imark])
+        tau = min(run.step, target - t)
+        if target - t - tau < 1e-3 * tau:  # do not leave a sliver before a mark
+            tau = target - t
+        t0 = time.perf_counter()
+        try:
+            with stops.interruptible():
+                outcome = model.advance(run.state, t, tau, estimate=dt is None)
+        except ConvergenceError as exc:
+            note = run.try_save(checkpoint) if checkpoint else None
+            raise ConvergenceError(
+                f"step {run.history.accepted + 1} (t = {t:.6g} -> {t + tau:.6g}, "
+                f"dt = {tau:.3g}): {exc}" + (f" ({note})" if note else ""),
+                residual=exc.residual,
+                iterations=exc.iterations,
+            ) from exc
+        seconds = time.perf_counter() - t0
+        run.history.attempt(outcome)
+        if not outcome.converged or (dt is None and outcome.error > 1.0):
+            run.history.reject()
+            run.step = control.rejected(tau, outcome.converged, outcome.error)
+            if run.step < dt_min:
+                note = run.try_save(checkpoint) if checkpoint else None  # the last good state
+                what = (
+                    "the solver did not converge"
+                    if not outcome.converged
+                    else f"error estimate {outcome.error:.3g} > 1"
+                )
+                raise ConvergenceError(
+                    f"step {run.history.accepted + 1} from t = {t:.6g} with dt = "
+                    f"{tau:.3g} failed ({what}; residual {outcome.residual:.3e} after "
+                    f"{outcome.iterations} iterations) and the next step would be below "
+                    f"dt_min = {dt_min:.2g}" + (f" ({note})" if note else ""),
+                    residual=outcome.residual,
+                    iterations=outcome.iterations,
+                )
+            continue
+        landed = tau == target - t
+        t_new = target if landed else t + tau
+        run.state = outcome.state
+        run.history.accept(t_new, tau, outcome, weights, seconds, model.record(run.state))
+        if landed:
+            if schedule.is_save_time(t_new):
+                run.snapshots.append((t_new, *model.snapshot(run.state)))
+            imark += 1
+        run.step = control.accepted(run.step, tau, outcome.error, landed)
+        run.finished = imark == schedule.marks.size
+        _notify(trackers, "after_step", run, checkpoint, outcome)
 
 
 class EngineModel:

@@ -19,6 +19,8 @@ class SeriesTracker:
 
     def __init__(self, prefix, mesh, entries=None):
         self.writer = SeriesWriter(prefix, mesh.p, mesh.t, entries=entries)
+        self.csv = self.writer.pvd.with_suffix(".csv")
+        self.csv_t: float | None = None  # last time the history CSV on disk reaches
 
     @property
     def entries(self):
@@ -35,9 +37,19 @@ class SeriesTracker:
 
     def after_step(self, run, outcome) -> None:
         self.writer.write(run.t, *run.model.fields(run.state, outcome))
-        write_history_csv(
-            self.writer.pvd.with_suffix(".csv"), run.history.table(run.model.history_columns)
+        write_history_csv(self.csv, run.history.table(run.model.history_columns))
+        self.csv_t = run.t
+
+    def kept(self) -> str:
+        """What the series on disk holds (for the message of a failed write)."""
+        w = self.writer
+        n = w.listed
+        text = f"{w.pvd} lists {n} frame{'' if n == 1 else 's'}" + (
+            f" up to t = {w.entries[n - 1][0]:.6g}" if n else ""
         )
+        if self.csv_t is not None:
+            text += f", {self.csv} reaches t = {self.csv_t:.6g}"
+        return text
 
     def close(self) -> None:
         pass
