@@ -3,6 +3,7 @@
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -68,13 +69,19 @@ def test_killed_process_resumes(tmp_path):
     model, kw = _model("ipm")
     part = read_pvd(tmp_path / "run.pvd")
     assert 0.65 < part[-1][0] < 1.0  # killed mid-run, the series is readable
-    res = model.run(**kw, resume=str(tmp_path / "ck.npz"), output=str(tmp_path / "run"))
+    ck = str(tmp_path / "ck.npz")
+    with pytest.warns(RuntimeWarning, match="taking over the stale lock") as stale:
+        res = model.run(**kw, resume=ck, checkpoint=ck, output=str(tmp_path / "run"))
+    assert sorted(Path(str(w.message).split()[5]).name for w in stale) == [
+        "ck.npz.lock",
+        "run.lock",
+    ]
     ref = model.run(**kw)
     np.testing.assert_allclose(res.h, ref.h, rtol=0, atol=1e-12)
     entries = read_pvd(tmp_path / "run.pvd")
     np.testing.assert_allclose([t for t, _ in entries], ref.times)
     assert all(p.is_file() for _, p in entries)
-    assert not list(tmp_path.rglob("*.tmp"))
+    assert not list(tmp_path.rglob("*.tmp")) and not list(tmp_path.glob("*.lock"))
 
 
 def test_resume_with_other_parameters_is_refused(tmp_path):
