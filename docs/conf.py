@@ -1,0 +1,70 @@
+"""Sphinx configuration of the femsand documentation.
+
+Build:  python -m sphinx -W -b html docs docs/_build/html   (warnings are errors)
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+DOCS = Path(__file__).resolve().parent
+sys.path.insert(0, str(DOCS.parent))
+sys.path.insert(0, str(DOCS / "_ext"))
+os.environ.setdefault("MPLBACKEND", "Agg")
+os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+
+import femsand  # noqa: E402
+
+project = "femsand"
+author = "femsand developers"
+copyright = "2026, femsand developers"
+release = version = femsand.__version__
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.autosummary",
+    "sphinx.ext.mathjax",
+    "sphinx.ext.viewcode",
+    "numpydoc",
+    "myst_parser",
+    "femsand_gallery",
+]
+
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+exclude_patterns = ["_build"]
+templates_path = ["_templates"]
+myst_enable_extensions = ["dollarmath", "amsmath"]
+myst_heading_anchors = 3
+
+autosummary_generate = True
+autodoc_typehints = "none"  # the numpydoc sections say the types
+autodoc_member_order = "bysource"
+numpydoc_show_class_members = False
+numpydoc_class_members_toctree = False
+numpydoc_xref_param_type = False
+
+html_theme = "pydata_sphinx_theme"
+html_title = f"femsand {release}"
+html_theme_options = {"navigation_with_keys": False, "show_toc_level": 2}
+
+# Maths is rendered by MathJax (from its CDN) when the pages are read.  To read them
+# offline, FEMSAND_DOCS_MATH=imgmath renders it to images at build time instead
+# (needs latex and dvipng).
+if os.environ.get("FEMSAND_DOCS_MATH") == "imgmath":
+    extensions[extensions.index("sphinx.ext.mathjax")] = "sphinx.ext.imgmath"
+    imgmath_image_format = "png"
+    imgmath_font_size = 14
+    imgmath_latex_preamble = "\\usepackage{amsmath}"
+
+# the examples shown in the gallery, run at small size while the docs are built
+femsand_gallery_examples = [
+    "cone_on_disk",
+    "roof_table",
+    "bin_walls",
+    "lshape_table",
+    "windrow",
+    "avalanche",
+    "outflow_parts",
+]
