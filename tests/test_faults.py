@@ -105,11 +105,12 @@ def test_sigterm_during_a_step_abandons_it(tmp_path, reference):
     advance, calls, after_kill = model.advance, [], []
 
     def advance_and_get_killed(*a, **k):
+        out = advance(*a, **k)  # the solvers' memory (warm start, region) moves on
         calls.append(1)
         if len(calls) == 6:
             os.kill(os.getpid(), signal.SIGTERM)
             after_kill.append(1)  # not reached: the handler raises first
-        return advance(*a, **k)
+        return out
 
     model.advance = advance_and_get_killed
     with pytest.raises(fs.Interrupted) as info:

@@ -125,6 +125,9 @@ class RunState:
     fingerprint: dict = field(default_factory=dict)
     #: (time, accepted steps, path) of the last checkpoint written
     saved: tuple | None = None
+    #: the model's solver memory after the last complete step (a step abandoned or
+    #: failed half-way may have moved the model's own on)
+    memory: dict = field(default_factory=dict)
 
     @property
     def t(self) -> float:
@@ -140,7 +143,7 @@ class RunState:
             "dt": np.nan if self.schedule.dt is None else self.schedule.dt,
         }
         data.update({f"state:{k}": v for k, v in self.state.items()})
-        data.update({f"memory:{k}": v for k, v in self.model.solver_memory().items()})
+        data.update({f"memory:{k}": v for k, v in self.memory.items()})
         data.update(self.history.to_arrays())
         if self.snapshots:
             data["snap:t"] = np.array([s[0] for s in self.snapshots])
@@ -345,6 +348,7 @@ def run_model(
             while pending and pending[0][0].time < run.t - tol:  # passed: applied already
                 model.configure(pending.pop(0)[1])
             model.restore_solver_memory(memory)
+        run.memory = model.solver_memory()
         trackers = []
         stack.callback(_close, trackers)
         if output:
@@ -460,6 +464,7 @@ def _integrate(run: RunState, pending, control, trackers, stops, dt, checkpoint)
         t_new = target if landed else t + tau
         run.state = outcome.state
         run.history.accept(t_new, tau, outcome, weights, seconds, model.record(run.state))
+        run.memory = model.solver_memory()
         if landed:
             if schedule.is_save_time(t_new):
                 run.snapshots.append((t_new, *model.snapshot(run.state)))
