@@ -15,15 +15,64 @@ from skfem import Basis, ElementTriP1, LinearForm
 from femsand.errors import InputError
 from femsand.mesh.p1 import P1Space, locate_points
 
+__all__ = [
+    "Source",
+    "SourceSum",
+    "TimeWindow",
+    "MovingSource",
+    "PointSource",
+    "DiskSource",
+    "UniformSource",
+    "FunctionSource",
+    "NoSource",
+    "SourceLike",
+    "as_source",
+    "dirac_load",
+]
+
 
 class Source:
-    """Base class: a non-negative source intensity ``w(x, y, t)``."""
+    r"""Base class: a non-negative source intensity ``w(x, y, t)``.
+
+    A subclass implements :meth:`load`, the P1 load vector
+    :math:`F_i(t) = \int_\Omega w(\cdot, t)\,\phi_i\,dx`, and sets :attr:`steady` to
+    False when it depends on time.  The models call :meth:`step_load`, the mean load
+    over a time step.  Sources add up with ``+`` (a :class:`SourceSum`) and are
+    switched on for a time interval only with :meth:`between` (a :class:`TimeWindow`).
+
+    Examples
+    --------
+    The total load of a point source plus a uniform rain is the point rate plus the
+    intensity times the area:
+
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> from femsand.mesh.p1 import p1_space
+    >>> dom = fs.Domain.disk(1.0, h=0.25)
+    >>> space = p1_space(dom.mesh)
+    >>> source = fs.PointSource((0.0, 0.0), rate=1.0) + fs.UniformSource(0.5)
+    >>> bool(np.isclose(source.load(space, 0.0).sum(), 1.0 + 0.5 * dom.area))
+    True
+    """
 
     #: True when the load does not depend on time (it is then computed once).
     steady: bool = True
 
     def load(self, space: P1Space, t: float) -> np.ndarray:
-        """Nodal load vector ``F_i = int w(., t) phi_i dx``, shape (N,)."""
+        """Nodal load vector ``F_i = int w(., t) phi_i dx``, shape (N,).
+
+        Parameters
+        ----------
+        space : P1Space
+            The P1 space of the mesh (:func:`femsand.mesh.p1.p1_space`).
+        t : float
+            Time.
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            Its sum is the volume delivered per unit time inside the domain.
+        """
         raise NotImplementedError
 
     def step_load(self, space: P1Space, t0: float, t1: float) -> np.ndarray:
@@ -31,11 +80,38 @@ class Source:
 
         The default is the midpoint rule (exact for steady sources); time windows and
         moving sources integrate exactly or with sub-samples along the step.
+
+        Parameters
+        ----------
+        space : P1Space
+            The P1 space of the mesh.
+        t0, t1 : float
+            Start and end of the step (``t1 > t0``).
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            ``(t1 - t0) * step_load(...)`` is the load delivered during the step.
         """
         return self.load(space, 0.5 * (t0 + t1))
 
     def between(self, start: float = 0.0, stop: float = np.inf) -> TimeWindow:
-        """This source switched on for ``start <= t < stop`` only."""
+        """This source switched on for ``start <= t < stop`` only.
+
+        Parameters
+        ----------
+        start, stop : float
+            The window, ``0 <= start < stop`` (``stop`` may be ``inf``).
+
+        Returns
+        -------
+        TimeWindow
+
+        Raises
+        ------
+        InputError
+            If ``start < 0`` or ``stop <= start``.
+        """
         return TimeWindow(self, start, stop)
 
     def __add__(self, other: Source) -> SourceSum:
@@ -45,7 +121,28 @@ class Source:
 
 
 class SourceSum(Source):
-    """Sum of several sources."""
+    """Sum of several sources; ``a + b`` of two sources makes one.
+
+    Nested sums are flattened; the sum is steady when every part is.
+
+    Parameters
+    ----------
+    parts : list of Source
+        The sources added.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> from femsand.mesh.p1 import p1_space
+    >>> space = p1_space(fs.Domain.disk(1.0, h=0.25).mesh)
+    >>> two = fs.SourceSum([fs.PointSource((0.0, 0.0), 1.0), fs.PointSource((0.5, 0.0), 2.0)])
+    >>> three = two + fs.PointSource((-0.5, 0.0), 4.0)
+    >>> len(three.parts), three.steady
+    (3, True)
+    >>> float(np.round(three.load(space, 0.0).sum(), 12))
+    7.0
+    """
 
     def __init__(self, parts: list[Source]):
         flat: list[Source] = []
@@ -70,6 +167,38 @@ class TimeWindow(Source):
     Its mean load over a step is the inner source's mean load over the part of the
     step inside the window, times the fraction of the step that part covers, so
     the inflow is exact when the window opens or closes inside a step.
+    ``source.between(start, stop)`` makes one.
+
+    Parameters
+    ----------
+    source : Source or anything :func:`as_source` takes
+        The source switched on and off.
+    start, stop : float
+        The window ``start <= t < stop``, ``0 <= start < stop`` (``stop`` may be ``inf``).
+
+    Raises
+    ------
+    InputError
+        For ``start < 0``, ``stop <= start`` or NaN.
+
+    Examples
+    --------
+    A source of rate 2 switched off at ``t = 0.25``: a step from 0 to 1 receives a
+    quarter of what it would without the window.
+
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> from femsand.mesh.p1 import p1_space
+    >>> space = p1_space(fs.Domain.disk(1.0, h=0.25).mesh)
+    >>> pour = fs.PointSource((0.0, 0.0), rate=2.0).between(0.0, 0.25)
+    >>> float(np.round(pour.step_load(space, 0.0, 1.0).sum(), 12))
+    0.5
+    >>> bool(pour.load(space, 0.5).any())
+    False
+    >>> fs.TimeWindow(pour, start=1.0, stop=0.5)
+    Traceback (most recent call last):
+    ...
+    femsand.errors.InputError: time window needs 0 <= start < stop, got start=1.0, stop=0.5
     """
 
     steady = False
@@ -118,6 +247,31 @@ class MovingSource(Source):
     start : float
         Time at which the source leaves ``path[0]`` (before it, it pours at
         ``path[0]``; use ``.between(start)`` to keep it off until then).
+    mode : {"stop", "bounce"}
+        What the source does at the end of the path.
+    substeps : int, optional
+        Positions averaged over a step (default: two per mesh size travelled, at
+        least 1 and at most 200).
+
+    Raises
+    ------
+    InputError
+        For a path of fewer than two finite points or of zero length, a negative or
+        non-finite speed, rate or radius, or an unknown ``mode``.
+
+    Examples
+    --------
+    A stacker moving along ``y = 0`` at speed 0.5 from ``x = -0.5`` to ``x = 0.5``:
+
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> from femsand.mesh.p1 import p1_space
+    >>> stacker = fs.MovingSource([(-0.5, 0.0), (0.5, 0.0)], speed=0.5, rate=2.0)
+    >>> stacker.position([0.0, 1.0, 3.0]).tolist()
+    [[-0.5, 0.0], [0.0, 0.0], [0.5, 0.0]]
+    >>> space = p1_space(fs.Domain.disk(1.0, h=0.25).mesh)
+    >>> float(np.round(stacker.step_load(space, 0.0, 1.0).sum(), 12))
+    2.0
     """
 
     steady = False
@@ -153,7 +307,17 @@ class MovingSource(Source):
         self._arc = np.concatenate(([0.0], np.cumsum(seg)))
 
     def position(self, t) -> np.ndarray:
-        """Position(s) of the source at time(s) ``t``, shape (..., 2)."""
+        """Position(s) of the source at time(s) ``t``, shape (..., 2).
+
+        Parameters
+        ----------
+        t : float or array of float
+            Time(s).
+
+        Returns
+        -------
+        ndarray, shape ``np.shape(t) + (2,)``
+        """
         s = self.speed * np.maximum(np.asarray(t, dtype=float) - self.start, 0.0)
         L = self._arc[-1]
         if self.mode == "stop":
@@ -202,8 +366,32 @@ class PointSource(Source):
     Parameters
     ----------
     center : (float, float)
+        Where the material is poured; it must lie in the domain.
     rate : float
         Volume per unit time, ``>= 0``.
+
+    Raises
+    ------
+    InputError
+        For a centre that is not two finite numbers or a negative or non-finite rate;
+        :meth:`load` raises it for a centre outside the domain.
+
+    Examples
+    --------
+    The load is the rate times the hat functions at the centre, so it sums to the rate
+    and sits on the three nodes of the triangle containing the centre:
+
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> from femsand.mesh.p1 import p1_space
+    >>> space = p1_space(fs.Domain.disk(1.0, h=0.25).mesh)
+    >>> F = fs.PointSource((0.1, 0.2), rate=2.0).load(space, 0.0)
+    >>> float(np.round(F.sum(), 12)), int(np.count_nonzero(F))
+    (2.0, 3)
+    >>> fs.PointSource((3.0, 0.0)).load(space, 0.0)
+    Traceback (most recent call last):
+    ...
+    femsand.errors.InputError: PointSource at (3, 0) lies outside the domain
     """
 
     def __init__(self, center: tuple[float, float], rate: float = 1.0):
@@ -214,7 +402,7 @@ class PointSource(Source):
         return dirac_load(space, self.center[None, :], np.array([self.rate]), "PointSource")
 
     def __repr__(self) -> str:
-        return f"PointSource(center={tuple(self.center)}, rate={self.rate})"
+        return f"PointSource(center={tuple(self.center.tolist())}, rate={self.rate})"
 
 
 class DiskSource(Source):
@@ -224,6 +412,36 @@ class DiskSource(Source):
     integrated with a polar Gauss rule on the disc itself (exact total rate for any
     mesh size, even for a disc smaller than a triangle).  Parts of the disc outside
     the domain are lost; a disc entirely outside is an error.
+
+    Parameters
+    ----------
+    center : (float, float)
+        Centre of the disc.
+    radius : float
+        Radius, ``> 0``.
+    rate : float
+        Volume per unit time, ``>= 0``.
+
+    Raises
+    ------
+    InputError
+        For a bad centre, a radius that is not positive and finite, or a negative
+        rate; :meth:`load` raises it for a disc entirely outside the domain.
+
+    Examples
+    --------
+    A disc much smaller than the triangles still delivers exactly its rate, and a disc
+    centred on a straight edge of the domain delivers half of it:
+
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> from femsand.mesh.p1 import p1_space
+    >>> disc = p1_space(fs.Domain.disk(1.0, h=0.25).mesh)
+    >>> float(np.round(fs.DiskSource((0.0, 0.0), 0.01, rate=2.0).load(disc, 0.0).sum(), 12))
+    2.0
+    >>> square = p1_space(fs.Domain.rectangle((0, 0), (1, 1), h=0.25).mesh)
+    >>> float(np.round(fs.DiskSource((0.5, 0.0), 0.1, rate=1.0).load(square, 0.0).sum(), 12))
+    0.5
     """
 
     def __init__(self, center: tuple[float, float], radius: float, rate: float = 1.0):
@@ -234,7 +452,21 @@ class DiskSource(Source):
         self.rate = _rate(rate, "DiskSource rate")
 
     def quadrature(self, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """Points (P, 2) and weights (P,) of a rule on the disc, summing to 1."""
+        """Points (P, 2) and weights (P,) of a rule on the disc, summing to 1.
+
+        Gauss-Legendre in ``r**2`` and uniform in angle, with about two radial points
+        per mesh size ``h`` (between 3 and 40).
+
+        Parameters
+        ----------
+        h : float
+            Mesh size the rule has to resolve.
+
+        Returns
+        -------
+        points : ndarray, shape (P, 2)
+        weights : ndarray, shape (P,)
+        """
         nr = int(np.clip(np.ceil(2.0 * self.radius / h), 3, 40))
         nt = 4 * nr + 4
         # Gauss-Legendre in s = r^2 (uniform area density), uniform in angle
@@ -252,11 +484,35 @@ class DiskSource(Source):
         return dirac_load(space, pts, self.rate * w, "DiskSource", allow_outside=True)
 
     def __repr__(self) -> str:
-        return f"DiskSource(center={tuple(self.center)}, radius={self.radius}, rate={self.rate})"
+        c = tuple(self.center.tolist())
+        return f"DiskSource(center={c}, radius={self.radius}, rate={self.rate})"
 
 
 class UniformSource(Source):
-    """A spatially uniform source of intensity ``intensity`` (volume / area / time)."""
+    """A spatially uniform source of intensity ``intensity`` (volume / area / time).
+
+    Its load is the lumped mass: ``F_i = intensity * int phi_i dx``.
+
+    Parameters
+    ----------
+    intensity : float
+        ``>= 0``.
+
+    Raises
+    ------
+    InputError
+        For a negative or non-finite intensity.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> from femsand.mesh.p1 import p1_space
+    >>> dom = fs.Domain.rectangle((0, 0), (2, 1), h=0.25)
+    >>> F = fs.UniformSource(0.5).load(p1_space(dom.mesh), 0.0)
+    >>> float(np.round(F.sum(), 12))
+    1.0
+    """
 
     def __init__(self, intensity: float):
         self.intensity = _rate(intensity, "UniformSource intensity")
@@ -273,6 +529,34 @@ class FunctionSource(Source):
 
     It is integrated with a 4th-order rule on every triangle.  Negative or
     non-finite values raise :class:`~femsand.errors.InputError` naming the time.
+
+    Parameters
+    ----------
+    func : callable
+        ``func(x, y, t)`` with arrays ``x``, ``y`` of quadrature points and a float
+        ``t``; returns the intensity (an array, or a number for a uniform value).
+
+    Raises
+    ------
+    InputError
+        If ``func`` is not callable.
+
+    Examples
+    --------
+    ``w = x y + t`` on the unit square integrates to ``1/4 + t`` (the rule is exact
+    for it):
+
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> from femsand.mesh.p1 import p1_space
+    >>> space = p1_space(fs.Domain.rectangle((0, 0), (1, 1), h=0.25).mesh)
+    >>> rain = fs.FunctionSource(lambda x, y, t: x * y + t)
+    >>> float(np.round(rain.load(space, 1.0).sum(), 12))
+    1.25
+    >>> fs.FunctionSource(lambda x, y, t: x - 0.5).load(space, 2.0)
+    Traceback (most recent call last):
+    ...
+    femsand.errors.InputError: source function is negative (min ...) at t=2; sources must be >= 0
     """
 
     steady = False
@@ -310,7 +594,16 @@ class FunctionSource(Source):
 
 
 class NoSource(Source):
-    """No material added."""
+    """No material added (what ``source=None`` means).
+
+    Examples
+    --------
+    >>> import femsand as fs
+    >>> from femsand.mesh.p1 import p1_space
+    >>> space = p1_space(fs.Domain.disk(1.0, h=0.25).mesh)
+    >>> bool(fs.NoSource().load(space, 0.0).any())
+    False
+    """
 
     def load(self, space: P1Space, t: float) -> np.ndarray:
         return np.zeros(space.nnodes)
@@ -328,6 +621,32 @@ def as_source(obj: SourceLike) -> Source:
     A :class:`Source` is kept, a callable ``w(x, y, t)`` becomes a
     :class:`FunctionSource`, a number a :class:`UniformSource`, a list a sum, and
     ``None`` no source.
+
+    Parameters
+    ----------
+    obj : Source, callable, number, list or tuple of these, or None
+
+    Returns
+    -------
+    Source
+
+    Raises
+    ------
+    InputError
+        For anything else (a string, a boolean, ...).
+
+    Examples
+    --------
+    >>> import femsand as fs
+    >>> from femsand.inputs.sources import as_source
+    >>> as_source(0.5), as_source(None)
+    (UniformSource(0.5), NoSource())
+    >>> as_source([fs.PointSource((0, 0), 1.0), 0.1])
+    PointSource(center=(0.0, 0.0), rate=1.0) + UniformSource(0.1)
+    >>> as_source("sand")
+    Traceback (most recent call last):
+    ...
+    femsand.errors.InputError: cannot use 'sand' as a source: ...
     """
     if obj is None:
         return NoSource()
@@ -348,7 +667,42 @@ def as_source(obj: SourceLike) -> Source:
 def dirac_load(
     space: P1Space, pts: np.ndarray, weights: np.ndarray, what: str, allow_outside: bool = False
 ) -> np.ndarray:
-    r"""Load of weighted Dirac masses: :math:`F_i = \sum_j c_j \phi_i(x_j)`."""
+    r"""Load of weighted Dirac masses: :math:`F_i = \sum_j c_j \phi_i(x_j)`.
+
+    Parameters
+    ----------
+    space : P1Space
+    pts : ndarray, shape (P, 2)
+        Positions ``x_j``.
+    weights : ndarray, shape (P,)
+        Masses ``c_j``.
+    what : str
+        Name of the source, for the error message.
+    allow_outside : bool
+        Drop masses outside the mesh (else they are an error); all of them outside is
+        always an error.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+
+    Raises
+    ------
+    InputError
+        For a mass outside the domain (see ``allow_outside``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> from femsand.mesh.p1 import p1_space
+    >>> from femsand.inputs.sources import dirac_load
+    >>> space = p1_space(fs.Domain.disk(1.0, h=0.25).mesh)
+    >>> F = dirac_load(space, np.array([[0.0, 0.0], [2.0, 0.0]]), np.array([1.0, 3.0]),
+    ...                "two masses", allow_outside=True)
+    >>> float(np.round(F.sum(), 12))
+    1.0
+    """
     tri, bary = locate_points(space.mesh, pts)
     outside = tri < 0
     if outside.all() or (outside.any() and not allow_outside):
