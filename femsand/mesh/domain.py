@@ -14,8 +14,10 @@ from pathlib import Path
 import numpy as np
 from skfem import MeshTri
 
-from femsand.errors import BoundaryError, MeshError
+from femsand.errors import BoundaryError, InputError, MeshError
 from femsand.mesh.p1 import triangle_geometry
+
+__all__ = ["BoundarySpec", "BoundaryPart", "Domain", "open_part_weights"]
 
 #: What ``open=`` and ``wall=`` accept: ``"all"``, ``"rest"``, a boundary-group name or
 #: names, a predicate ``f(x, y) -> bool`` on facet midpoints, or facet indices.
@@ -26,7 +28,24 @@ _OPEN_KEY, _WALL_KEY = "femsand:open", "femsand:wall"
 
 @dataclass(frozen=True)
 class BoundaryPart:
-    """One named group of boundary facets, with its total length."""
+    """One named group of boundary facets, with its total length.
+
+    Attributes
+    ----------
+    name : str
+        ``"open (Gamma1)"``, ``"wall (Gamma2)"`` or the name of a boundary group.
+    facets : ndarray of int
+        Facet indices (columns of ``mesh.facets``).
+    length : float
+        Total length of the facets.
+
+    Examples
+    --------
+    >>> import femsand as fs
+    >>> bin_ = fs.Domain.rectangle((0, 0), (2, 1), h=0.25, open="top")
+    >>> [(part.name, round(part.length, 12)) for part in bin_.parts()[:2]]
+    [('open (Gamma1)', 2.0), ('wall (Gamma2)', 4.0)]
+    """
 
     name: str
     facets: np.ndarray
@@ -60,6 +79,31 @@ class Domain:
     Notes
     -----
     A node shared by an open and a wall facet is a Dirichlet node: the open part wins.
+
+    Examples
+    --------
+    The unit square of scikit-fem refined twice, open at the top (``y = 1``) and walled
+    elsewhere:
+
+    >>> from skfem import MeshTri
+    >>> import femsand as fs
+    >>> dom = fs.Domain(MeshTri().refined(2), open=lambda x, y: y > 1 - 1e-9)
+    >>> dom
+    Domain(25 nodes, 32 triangles, 4 open / 12 wall facets)
+    >>> dom.area
+    1.0
+    >>> [(part.name, part.length) for part in dom.parts()]
+    [('open (Gamma1)', 1.0), ('wall (Gamma2)', 3.0)]
+
+    Without ``open`` or ``wall`` the whole boundary is open; a name the mesh does
+    not have is an error:
+
+    >>> fs.Domain(MeshTri()).wall_facets.size
+    0
+    >>> fs.Domain(MeshTri(), wall="left")
+    Traceback (most recent call last):
+    ...
+    femsand.errors.BoundaryError: unknown boundary group(s) ['left'] for the wall part; ...
     """
 
     def __init__(self, mesh: MeshTri, open: BoundarySpec = None, wall: BoundarySpec = None):
@@ -133,6 +177,30 @@ class Domain:
             Defaults: the groups named ``"open"`` and ``"wall"``.  If the file has no
             ``"wall"`` group and ``wall`` is left at its default, the rest of the
             boundary is taken as wall (an all-open mesh then loads as all open).
+
+        Returns
+        -------
+        Domain
+
+        Raises
+        ------
+        MeshError
+            If the file cannot be read or holds no 3-node triangles, or cells of
+            other kinds (quadrilaterals, tetrahedra, quadratic triangles).
+        BoundaryError
+            As :class:`Domain`, e.g. for a group name the file does not have.
+
+        Examples
+        --------
+        The bundled bin ``[0, 2] x [0, 1]``, open at the top:
+
+        >>> import femsand as fs
+        >>> from femsand.cli import bundled_mesh
+        >>> bin_ = fs.Domain.from_file(bundled_mesh("bin"))
+        >>> bin_
+        Domain(997 nodes, 1872 triangles, 40 open / 80 wall facets)
+        >>> round(bin_.area, 12), sorted(bin_.groups)
+        (2.0, ['open', 'wall'])
         """
         from skfem.io.meshio import from_meshio
 
@@ -174,6 +242,42 @@ class Domain:
         ``open`` or ``wall`` says otherwise.
 
         The boundary group is named ``"circle"``.
+
+        Parameters
+        ----------
+        radius : float
+            Radius, ``> 0``.
+        h : float
+            Mesh size (target edge length), ``> 0``.
+        center : (float, float)
+            Centre of the disk.
+        open, wall : see :class:`Domain`
+
+        Returns
+        -------
+        Domain
+
+        Raises
+        ------
+        InputError
+            For a radius or mesh size that is not positive and finite.
+
+        Examples
+        --------
+        The mesh is an inscribed polygon, a little smaller than the disk; being a
+        triangulation of a disk it satisfies Euler's formula ``V - E + T = 1``:
+
+        >>> import numpy as np
+        >>> import femsand as fs
+        >>> dom = fs.Domain.disk(1.0, h=0.25)
+        >>> bool(0.98 * np.pi < dom.area < np.pi)
+        True
+        >>> dom.nnodes - dom.mesh.facets.shape[1] + dom.ntriangles
+        1
+        >>> fs.Domain.disk(radius=-1.0)
+        Traceback (most recent call last):
+        ...
+        femsand.errors.InputError: radius must be a positive finite number, got -1.0
         """
         _check_size(radius, "radius")
         _check_size(h, "h")
@@ -195,6 +299,32 @@ class Domain:
 
         The four sides are the boundary groups ``"left"``, ``"right"``, ``"bottom"``
         and ``"top"``, so e.g. ``open="top"`` gives a bin with three walls.
+
+        Parameters
+        ----------
+        lower, upper : (float, float)
+            Lower left and upper right corners.
+        h : float
+            Mesh size (target edge length), ``> 0``.
+        open, wall : see :class:`Domain`
+
+        Returns
+        -------
+        Domain
+
+        Raises
+        ------
+        InputError
+            For an empty rectangle or a mesh size that is not positive and finite.
+
+        Examples
+        --------
+        >>> import femsand as fs
+        >>> bin_ = fs.Domain.rectangle((0, 0), (2, 1), h=0.25, open="top")
+        >>> round(bin_.area, 12)
+        2.0
+        >>> float(bin_.facet_lengths(bin_.open_facets).sum())
+        2.0
         """
         (x0, y0), (x1, y1) = lower, upper
         _check_size(x1 - x0, "rectangle width upper[0] - lower[0]")
@@ -206,9 +336,33 @@ class Domain:
 
     # ------------------------------------------------------------------ derived data
     def refined(self, times: int = 1) -> Domain:
-        """Uniformly refined copy (each triangle split in four); boundary parts are kept."""
+        """Uniformly refined copy (each triangle split in four); boundary parts are kept.
+
+        Parameters
+        ----------
+        times : int
+            Number of refinements, ``>= 0``.
+
+        Returns
+        -------
+        Domain
+
+        Raises
+        ------
+        InputError
+            If ``times`` is not a non-negative integer.
+
+        Examples
+        --------
+        >>> from skfem import MeshTri
+        >>> import femsand as fs
+        >>> dom = fs.Domain(MeshTri(), open=lambda x, y: y > 1 - 1e-9)
+        >>> fine = dom.refined(2)
+        >>> fine.ntriangles, fine.nnodes, fine.open_facets.size, fine.area
+        (32, 25, 4, 1.0)
+        """
         if int(times) != times or times < 0:
-            raise ValueError(f"refined(times) needs a non-negative integer, got {times!r}")
+            raise InputError(f"refined(times) needs a non-negative integer, got {times!r}")
         groups = dict(self.groups)
         groups[_OPEN_KEY], groups[_WALL_KEY] = self.open_facets, self.wall_facets
         mesh = MeshTri(self.mesh.p, self.mesh.t, _boundaries=groups)
@@ -218,39 +372,143 @@ class Domain:
 
     @property
     def open_nodes(self) -> np.ndarray:
-        """Nodes on the open boundary (Dirichlet nodes, including open/wall corners)."""
+        """Nodes on the open boundary (Dirichlet nodes, including open/wall corners).
+
+        Examples
+        --------
+        >>> from skfem import MeshTri
+        >>> import femsand as fs
+        >>> dom = fs.Domain(MeshTri().refined(1), open=lambda x, y: y > 1 - 1e-9)
+        >>> dom.mesh.p[:, dom.open_nodes].T.tolist()
+        [[0.0, 1.0], [1.0, 1.0], [0.5, 1.0]]
+        """
         return np.unique(self.mesh.facets[:, self.open_facets])
 
     @property
     def nnodes(self) -> int:
+        """Number of mesh nodes (the P1 degrees of freedom of ``h``).
+
+        Examples
+        --------
+        >>> from skfem import MeshTri
+        >>> import femsand as fs
+        >>> fs.Domain(MeshTri().refined(2)).nnodes
+        25
+        """
         return self.mesh.p.shape[1]
 
     @property
     def ntriangles(self) -> int:
+        """Number of triangles.
+
+        Examples
+        --------
+        >>> from skfem import MeshTri
+        >>> import femsand as fs
+        >>> fs.Domain(MeshTri().refined(2)).ntriangles
+        32
+        """
         return self.mesh.t.shape[1]
 
     @property
     def mesh_size(self) -> float:
-        """Mean edge length."""
+        """Mean edge length.
+
+        Examples
+        --------
+        The unit square cut by one diagonal: four edges of length 1 and one of
+        length ``sqrt(2)``.
+
+        >>> import numpy as np
+        >>> from skfem import MeshTri
+        >>> import femsand as fs
+        >>> bool(np.isclose(fs.Domain(MeshTri()).mesh_size, (4 + np.sqrt(2)) / 5))
+        True
+        """
         p, e = self.mesh.p, self.mesh.facets
         return float(np.linalg.norm(p[:, e[0]] - p[:, e[1]], axis=0).mean())
 
     @property
     def area(self) -> float:
+        """Area of the domain, the sum of the triangle areas.
+
+        Examples
+        --------
+        >>> import femsand as fs
+        >>> round(fs.Domain.rectangle((0, 0), (2, 1), h=0.25).area, 12)
+        2.0
+        """
         signed, _ = triangle_geometry(self.mesh.p, self.mesh.t)
         return float(np.abs(signed).sum())
 
     def facet_midpoints(self, facets: np.ndarray) -> np.ndarray:
-        """Midpoints of the given facets, shape (2, F)."""
+        """Midpoints of the given facets, shape (2, F).
+
+        Parameters
+        ----------
+        facets : array of int
+            Facet indices (columns of ``mesh.facets``).
+
+        Returns
+        -------
+        ndarray, shape (2, F)
+
+        Examples
+        --------
+        >>> from skfem import MeshTri
+        >>> import femsand as fs
+        >>> dom = fs.Domain(MeshTri(), open=lambda x, y: y > 1 - 1e-9)
+        >>> dom.facet_midpoints(dom.open_facets).T.tolist()
+        [[0.5, 1.0]]
+        """
         f = self.mesh.facets[:, facets]
         return 0.5 * (self.mesh.p[:, f[0]] + self.mesh.p[:, f[1]])
 
     def facet_lengths(self, facets: np.ndarray) -> np.ndarray:
+        """Lengths of the given facets, shape (F,).
+
+        Parameters
+        ----------
+        facets : array of int
+            Facet indices (columns of ``mesh.facets``).
+
+        Returns
+        -------
+        ndarray, shape (F,)
+
+        Examples
+        --------
+        The open boundary of a disk is a polygon slightly shorter than the circle:
+
+        >>> import numpy as np
+        >>> import femsand as fs
+        >>> dom = fs.Domain.disk(1.0, h=0.25)
+        >>> bool(0.99 * 2 * np.pi < dom.facet_lengths(dom.open_facets).sum() < 2 * np.pi)
+        True
+        """
         f = self.mesh.facets[:, facets]
         return np.linalg.norm(self.mesh.p[:, f[0]] - self.mesh.p[:, f[1]], axis=0)
 
     def parts(self) -> list[BoundaryPart]:
-        """The open part, the wall part and every named group of the mesh."""
+        """The open part, the wall part and every named group of the mesh.
+
+        Returns
+        -------
+        list of BoundaryPart
+
+        Examples
+        --------
+        >>> import femsand as fs
+        >>> bin_ = fs.Domain.rectangle((0, 0), (2, 1), h=0.25, open="top")
+        >>> for part in bin_.parts():
+        ...     print(f"{part.name:14s} length {part.length:.12g}")
+        open (Gamma1)  length 2
+        wall (Gamma2)  length 4
+        bottom         length 2
+        left           length 1
+        right          length 1
+        top            length 2
+        """
         out = [
             BoundaryPart(
                 "open (Gamma1)", self.open_facets, float(self.facet_lengths(self.open_facets).sum())
@@ -264,7 +522,15 @@ class Domain:
         return out
 
     def smallest_angle(self) -> float:
-        """Smallest interior angle of all triangles, in degrees."""
+        """Smallest interior angle of all triangles, in degrees.
+
+        Examples
+        --------
+        >>> from skfem import MeshTri
+        >>> import femsand as fs
+        >>> round(fs.Domain(MeshTri()).smallest_angle(), 9)
+        45.0
+        """
         p, t = self.mesh.p, self.mesh.t
         angles = []
         for i in range(3):
@@ -275,14 +541,41 @@ class Domain:
         return float(np.min(angles))
 
     def boundary_tags(self) -> np.ndarray:
-        """Per-node tag: 0 interior, 1 open boundary (Dirichlet), 2 wall only."""
+        """Per-node tag: 0 interior, 1 open boundary (Dirichlet), 2 wall only.
+
+        Examples
+        --------
+        The corners of the open top belong to it:
+
+        >>> import numpy as np
+        >>> from skfem import MeshTri
+        >>> import femsand as fs
+        >>> dom = fs.Domain(MeshTri().refined(2), open=lambda x, y: y > 1 - 1e-9)
+        >>> np.bincount(dom.boundary_tags()).tolist()
+        [9, 5, 11]
+        """
         tag = np.zeros(self.nnodes, dtype=np.int8)
         tag[np.unique(self.mesh.facets[:, self.wall_facets])] = 2
         tag[self.open_nodes] = 1
         return tag
 
     def summary(self) -> str:
-        """Human-readable description (what ``femsand info`` prints)."""
+        """Human-readable description (what ``femsand info`` prints).
+
+        Examples
+        --------
+        >>> from skfem import MeshTri
+        >>> import femsand as fs
+        >>> print(fs.Domain(MeshTri().refined(2), wall=lambda x, y: x < 1e-9).summary())
+        nodes: 25
+        triangles: 32
+        area: 1
+        mean edge length: 0.2796
+        smallest angle: 45.00 deg
+        boundary parts:
+          open (Gamma1)         12 facets   length 3
+          wall (Gamma2)          4 facets   length 1
+        """
         lines = [
             f"nodes: {self.nnodes}",
             f"triangles: {self.ntriangles}",
@@ -350,7 +643,7 @@ def _is_rest(spec: BoundarySpec) -> bool:
 
 def _check_size(value: float, name: str) -> None:
     if not np.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        raise InputError(f"{name} must be a positive finite number, got {value!r}")
 
 
 def _check_mesh(mesh: MeshTri) -> None:
@@ -393,6 +686,29 @@ def open_part_weights(domain: Domain) -> dict[str, np.ndarray]:
     Every named boundary group with facets in the open part is one part; open facets
     in no named group form the part ``"open"``.  A node shared by several parts is
     split equally between them, so the parts add up to the whole outflow.
+
+    Parameters
+    ----------
+    domain : Domain
+
+    Returns
+    -------
+    dict of str -> ndarray (N,)
+        Weight of every node in every part; the weights add up to 1 on every open
+        node and are 0 elsewhere.
+
+    Examples
+    --------
+    A rectangle open on its left and right sides:
+
+    >>> import femsand as fs
+    >>> from femsand.mesh.domain import open_part_weights
+    >>> dom = fs.Domain.rectangle((0, 0), (2, 1), h=0.25, open=["left", "right"])
+    >>> weights = open_part_weights(dom)
+    >>> sorted(weights)
+    ['left', 'right']
+    >>> bool(((weights["left"] + weights["right"])[dom.open_nodes] == 1.0).all())
+    True
     """
     mesh = domain.mesh
     n = mesh.p.shape[1]

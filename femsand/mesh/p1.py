@@ -13,6 +13,8 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 from skfem import Basis, ElementTriP1, MeshTri
 
+__all__ = ["P1Space", "triangle_geometry", "p1_space", "locate_points"]
+
 
 @dataclass(frozen=True)
 class P1Space:
@@ -32,6 +34,18 @@ class P1Space:
     Gx, Gy : scipy.sparse.csr_matrix, shape (T, N)
         ``(Gx @ u)[T]`` and ``(Gy @ u)[T]`` are the components of the (constant)
         gradient of the P1 function with nodal values ``u`` on triangle ``T``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skfem import MeshTri
+    >>> from femsand.mesh.p1 import p1_space
+    >>> space = p1_space(MeshTri().refined(2))
+    >>> x, y = space.mesh.p
+    >>> space.gradient(2 * x - y)[0].tolist()
+    [2.0, -1.0]
+    >>> round(space.integrate(x + y), 12), round(float(space.M.sum()), 12)
+    (1.0, 1.0)
     """
 
     mesh: MeshTri
@@ -42,6 +56,7 @@ class P1Space:
 
     @property
     def nnodes(self) -> int:
+        """Number of nodes ``N`` (the P1 degrees of freedom)."""
         return self.mesh.p.shape[1]
 
     @cached_property

@@ -10,6 +10,8 @@ from skfem import MeshTri
 if TYPE_CHECKING:  # femsand.mesh.domain imports this module
     from femsand.mesh.domain import Domain
 
+__all__ = ["disk_mesh", "rectangle_mesh", "quarter_disk_mesh", "quarter_disk"]
+
 
 def _generate(build, h: float | None) -> MeshTri:
     """Run gmsh on the geometry made by ``build(gmsh)`` and return a MeshTri with the
