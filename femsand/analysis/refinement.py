@@ -21,6 +21,9 @@ from femsand.errors import InputError
 from femsand.mesh.domain import Domain
 from femsand.mesh.p1 import P1Space, locate_points, p1_space
 
+__all__ = ["NORMS", "RefinementTable", "refinement_study"]
+
+#: The error norms a study can measure.
 NORMS = ("L1", "L2", "Linf")
 
 
@@ -39,7 +42,33 @@ class RefinementTable:
     seconds : ndarray (L,)
         Wall time of every level's run.
     quantity, reference : str
-        What was measured and against what (``"exact"`` or ``"finest level"``).
+        What was measured and against what (``"exact solution"`` or ``"finest level"``).
+    results : list
+        The result of every level's run.
+
+    Examples
+    --------
+    Errors divided by four whenever ``h`` is halved are of order 2:
+
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> table = fs.RefinementTable(
+    ...     h=np.array([0.2, 0.1, 0.05]),
+    ...     dofs=np.array([40, 150, 580]),
+    ...     errors={"L2": np.array([4e-2, 1e-2, 2.5e-3])},
+    ...     seconds=np.zeros(3),
+    ...     quantity="h",
+    ...     reference="exact solution",
+    ... )
+    >>> table.orders("L2").tolist(), round(table.fitted_order("L2"), 12)
+    ([2.0, 2.0], 2.0)
+    >>> print(table)
+    refinement study of h against the exact solution
+    level         h     dofs      err L2  order   time s
+        0    0.2000       40   4.000e-02      -     0.00
+        1    0.1000      150   1.000e-02   2.00     0.00
+        2    0.0500      580   2.500e-03   2.00     0.00
+    fitted orders: L2 2.00
     """
 
     h: np.ndarray
@@ -51,13 +80,64 @@ class RefinementTable:
     results: list = field(default_factory=list, repr=False)
 
     def orders(self, norm: str) -> np.ndarray:
-        """Observed order between consecutive levels (length L - 1, NaN where undefined)."""
+        """Observed order between consecutive levels (length L - 1, NaN where undefined).
+
+        ``log(e[i] / e[i+1]) / log(h[i] / h[i+1])``.
+
+        Parameters
+        ----------
+        norm : str
+            One of the norms of :attr:`errors`.
+
+        Returns
+        -------
+        ndarray (L - 1,)
+
+        Raises
+        ------
+        KeyError
+            For a norm the study did not measure.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import femsand as fs
+        >>> table = fs.RefinementTable(h=np.array([0.2, 0.1]), dofs=np.array([40, 150]),
+        ...                            errors={"L1": np.array([0.3, 0.1])},
+        ...                            seconds=np.zeros(2), quantity="h", reference="exact")
+        >>> table.orders("L1").round(6).tolist()
+        [1.584963]
+        """
         e = self.errors[norm]
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.log(e[:-1] / e[1:]) / np.log(self.h[:-1] / self.h[1:])
 
     def fitted_order(self, norm: str) -> float:
-        """Least-squares slope of ``log e`` against ``log h`` over the levels with an error."""
+        """Least-squares slope of ``log e`` against ``log h`` over the levels with an error.
+
+        Parameters
+        ----------
+        norm : str
+            One of the norms of :attr:`errors`.
+
+        Returns
+        -------
+        float
+            NaN with fewer than two levels of finite positive error.
+
+        Examples
+        --------
+        The finest level of a self-convergence study has no error of its own:
+
+        >>> import numpy as np
+        >>> import femsand as fs
+        >>> table = fs.RefinementTable(h=np.array([0.4, 0.2, 0.1]), dofs=np.array([9, 25, 81]),
+        ...                            errors={"Linf": np.array([0.2, 0.1, np.nan])},
+        ...                            seconds=np.zeros(3), quantity="h",
+        ...                            reference="finest level")
+        >>> round(table.fitted_order("Linf"), 12)
+        1.0
+        """
         e = self.errors[norm]
         ok = np.isfinite(e) & (e > 0)
         if ok.sum() < 2:
@@ -65,17 +145,37 @@ class RefinementTable:
         return float(np.polyfit(np.log(self.h[ok]), np.log(e[ok]), 1)[0])
 
     def rows(self) -> list[dict]:
+        """The table as one dict per level (the rows of :meth:`to_csv`).
+
+        Returns
+        -------
+        list of dict
+            Keys ``level``, ``h``, ``dofs``, ``seconds`` and, for every norm,
+            ``error_<norm>`` and ``order_<norm>`` (the order from the previous level,
+            NaN on level 0).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import femsand as fs
+        >>> table = fs.RefinementTable(h=np.array([0.2, 0.1]), dofs=np.array([40, 150]),
+        ...                            errors={"L2": np.array([4e-2, 1e-2])},
+        ...                            seconds=np.array([0.5, 2.0]), quantity="h",
+        ...                            reference="exact solution")
+        >>> table.rows()[1]
+        {'level': 1, 'h': 0.1, 'dofs': 150, 'seconds': 2.0, 'error_L2': 0.01, 'order_L2': 2.0}
+        """
         out = []
         for i in range(len(self.h)):
             row = {
                 "level": i,
-                "h": self.h[i],
+                "h": float(self.h[i]),
                 "dofs": int(self.dofs[i]),
-                "seconds": self.seconds[i],
+                "seconds": float(self.seconds[i]),
             }
             for norm, e in self.errors.items():
-                row[f"error_{norm}"] = e[i]
-                row[f"order_{norm}"] = self.orders(norm)[i - 1] if i else float("nan")
+                row[f"error_{norm}"] = float(e[i])
+                row[f"order_{norm}"] = float(self.orders(norm)[i - 1]) if i else float("nan")
             out.append(row)
         return out
 
@@ -98,7 +198,33 @@ class RefinementTable:
         return "\n".join(lines).replace(" nan", "   -").replace("  nan", "    -")
 
     def to_csv(self, path: str | Path) -> Path:
-        """Write the table as CSV; returns the path."""
+        """Write the table as CSV; returns the path.
+
+        Parameters
+        ----------
+        path : str or path
+            CSV file to write (its folder must exist).
+
+        Returns
+        -------
+        pathlib.Path
+
+        Examples
+        --------
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> import numpy as np
+        >>> import femsand as fs
+        >>> table = fs.RefinementTable(h=np.array([0.2, 0.1]), dofs=np.array([40, 150]),
+        ...                            errors={"L2": np.array([4e-2, 1e-2])},
+        ...                            seconds=np.zeros(2), quantity="h", reference="exact")
+        >>> with tempfile.TemporaryDirectory() as tmp:
+        ...     print(table.to_csv(Path(tmp) / "study.csv").read_text())
+        level,h,dofs,seconds,error_L2,order_L2
+        0,0.2,40,0.0,0.04,nan
+        1,0.1,150,0.0,0.01,2.0
+        <BLANKLINE>
+        """
         path = Path(path)
         rows = self.rows()
         with open(path, "w", newline="") as f:
@@ -108,7 +234,36 @@ class RefinementTable:
         return path
 
     def plot(self, png: str | Path) -> Path:
-        """Log-log plot of the errors against h with reference slopes; returns the path."""
+        """Log-log plot of the errors against h with reference slopes; returns the path.
+
+        Parameters
+        ----------
+        png : str or path
+            Picture to write (matplotlib, off screen).
+
+        Returns
+        -------
+        pathlib.Path
+
+        Raises
+        ------
+        ImportError
+            If matplotlib is not installed.
+
+        Examples
+        --------
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> import numpy as np
+        >>> import femsand as fs
+        >>> table = fs.RefinementTable(h=np.array([0.2, 0.1]), dofs=np.array([40, 150]),
+        ...                            errors={"L2": np.array([4e-2, 1e-2])},
+        ...                            seconds=np.zeros(2), quantity="h", reference="exact")
+        >>> with tempfile.TemporaryDirectory() as tmp:
+        ...     png = table.plot(Path(tmp) / "orders.png")
+        ...     print(png.name, png.stat().st_size > 0)
+        orders.png True
+        """
         import matplotlib
 
         matplotlib.use("Agg")
@@ -221,9 +376,36 @@ def refinement_study(
         What is compared; ``"flux"`` is ``|q|`` per triangle; a callable gets the
         result and returns nodal values.
 
+    progress : bool
+        Print the size and wall time of every level.
+
     Returns
     -------
     RefinementTable
+
+    Raises
+    ------
+    InputError
+        For fewer than two levels, an unknown norm or an unknown quantity.
+
+    Examples
+    --------
+    The growing cone of a point source against its exact solution: the error falls as
+    the disk is refined.
+
+    >>> import femsand as fs
+    >>> def make_model(dom):
+    ...     return fs.VariationalModel(dom, k=1.0, source=fs.PointSource((0, 0), 1.0))
+    >>> table = fs.refinement_study(make_model, fs.Domain.disk(1.0, h=0.5), levels=3,
+    ...                             t_end=0.2, dt=0.1, exact=fs.analytic.cone)
+    >>> table.reference, len(table.results)
+    ('exact solution', 3)
+    >>> bool(table.errors["L1"][2] < table.errors["L1"][0] / 2)
+    True
+    >>> fs.refinement_study(make_model, fs.Domain.disk(1.0, h=0.5), levels=1, t_end=0.2)
+    Traceback (most recent call last):
+    ...
+    femsand.errors.InputError: levels must be an integer >= 2, got 1
     """
     if int(levels) != levels or levels < 2:
         raise InputError(f"levels must be an integer >= 2, got {levels!r}")
