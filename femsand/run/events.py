@@ -45,9 +45,24 @@ class Event:
 
     Examples
     --------
+    The angle of repose drops at ``t = 0.3``: the cone grown so far slides to the new
+    slope at once, and what spills over the rim is counted in the outflow.
+
+    >>> import numpy as np
     >>> import femsand as fs
-    >>> fs.Event(1.5, k=0.8).time
-    1.5
+    >>> from femsand.mesh.p1 import p1_space
+    >>> dom = fs.Domain.disk(1.0, h=0.25)
+    >>> model = fs.VariationalModel(dom, k=1.0, source=fs.PointSource((0, 0), 1.0))
+    >>> res = model.run(t_end=0.4, dt=0.1, events=[fs.Event(0.3, k=0.5)])
+    >>> slope = fs.diagnostics.slope(p1_space(dom.mesh), res.h)
+    >>> bool(slope.max() <= 0.5 * (1 + 1e-6))
+    True
+    >>> bool(np.isclose(res.volume[-1], 0.4 - res.outflow[-1]))
+    True
+    >>> fs.Event(0.0, k=0.8)
+    Traceback (most recent call last):
+    ...
+    femsand.errors.InputError: event time must be a positive finite number, got 0.0
     """
 
     time: float

@@ -56,6 +56,26 @@ class RunResult:
         The domain at the start of the run.
     output : str or None
         Path of the PVD collection written, if any.
+
+    Examples
+    --------
+    Uniform rain of intensity 1 on an open disk: the sources deliver the area per unit
+    time, and what the pile does not hold has left through the rim (the boundary
+    group ``"circle"`` of the built-in disk):
+
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> dom = fs.Domain.disk(1.0, h=0.25)
+    >>> res = fs.VariationalModel(dom, k=1.0, source=fs.UniformSource(1.0)).run(
+    ...     t_end=1.0, dt=0.25)
+    >>> isinstance(res, fs.RunResult), res.accepted, res.times.tolist()
+    (True, 4, [0.0, 0.25, 0.5, 0.75, 1.0])
+    >>> bool(np.isclose(res.inflow[-1], dom.area))
+    True
+    >>> bool(np.allclose(res.stored_volume, res.inflow - res.outflow))
+    True
+    >>> bool(res.outflow[-1] > 0), bool(np.allclose(res.outflow_by_part["circle"], res.outflow))
+    (True, True)
     """
 
     times: np.ndarray
@@ -84,17 +104,49 @@ class RunResult:
 
     @property
     def thickness(self) -> np.ndarray:
-        """``h - h0`` at the final time."""
+        """``h - h0`` at the final time.
+
+        Examples
+        --------
+        The apex of a cone grown by a point source, against the exact cone height:
+
+        >>> import femsand as fs
+        >>> model = fs.VariationalModel(fs.Domain.disk(1.0, h=0.25), k=1.0,
+        ...                             source=fs.PointSource((0, 0), 1.0), support=0.1)
+        >>> res = model.run(t_end=0.2, dt=0.1)
+        >>> bool(abs(res.thickness.max() - fs.analytic.cone_height(0.2)) < 0.1)
+        True
+        >>> bool(abs(res.thickness.min()) < 1e-12)  # the rim is still bare
+        True
+        """
         return self.h - self.h0
 
     @property
     def balance_error(self) -> np.ndarray:
         """Relative mass-balance error of ``stored_volume = inflow - outflow`` at each
-        time (see :func:`femsand.analysis.diagnostics.balance_error`)."""
+        time (see :func:`femsand.analysis.diagnostics.balance_error`).
+
+        Examples
+        --------
+        >>> import femsand as fs
+        >>> res = fs.VariationalModel(fs.Domain.disk(1.0, h=0.25), k=1.0,
+        ...                           source=fs.PointSource((0, 0), 1.0)).run(0.2, 0.1)
+        >>> bool(res.balance_error.max() < 1e-12)
+        True
+        """
         return diagnostics.balance_error(self.stored_volume, self.inflow, self.outflow)
 
     def mass_balance_line(self) -> str:
-        """One line summarising the final mass balance."""
+        """One line summarising the final mass balance.
+
+        Examples
+        --------
+        >>> import femsand as fs
+        >>> res = fs.VariationalModel(fs.Domain.disk(1.0, h=0.25), k=1.0,
+        ...                           source=fs.PointSource((0, 0), 1.0)).run(0.2, 0.1)
+        >>> print(res.mass_balance_line())
+        t = 0.2: volume 0.2 = inflow 0.2 - outflow ... (relative error ...)
+        """
         transit = self.stored_volume[-1] - self.volume[-1]
         held = f" + in transit {transit:.4g}" if transit else ""
         return (
@@ -104,7 +156,16 @@ class RunResult:
         )
 
     def stats_line(self) -> str:
-        """Accepted / rejected steps, iterations, linear solves, wall time."""
+        """Accepted / rejected steps, iterations, linear solves, wall time.
+
+        Examples
+        --------
+        >>> import femsand as fs
+        >>> res = fs.VariationalModel(fs.Domain.disk(1.0, h=0.25), k=1.0,
+        ...                           source=fs.PointSource((0, 0), 1.0)).run(0.2, 0.1)
+        >>> print(res.stats_line())
+        2 accepted + 0 rejected steps, ... iterations, ... linear solves (... factorisations), ... s
+        """
         return (
             f"{self.accepted} accepted + {self.rejected} rejected steps, "
             f"{self.total_iterations} iterations, {self.total_linear_solves} linear "

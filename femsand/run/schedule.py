@@ -38,8 +38,8 @@ def time_grid(t_end: float, dt: float) -> np.ndarray:
 
     Examples
     --------
-    >>> time_grid(1.0, 0.3).tolist()
-    [0.0, 0.3, 0.6, 0.9, 1.0]
+    >>> time_grid(1.0, 0.375).tolist()
+    [0.0, 0.375, 0.75, 1.0]
     """
     t_end, dt = _positive("t_end", t_end), _positive("dt", dt)
     n = max(1, math.ceil(t_end / dt - 1e-9))
