@@ -22,6 +22,8 @@ from femsand.viz.surface import (
     _warp_factor,
 )
 
+__all__ = ["animate"]
+
 
 def animate(
     pvd,
@@ -73,6 +75,23 @@ def animate(
     ------
     InputError, FileNotFoundError, ImportError
         As :func:`plot_surface`; also for a source that is not a series.
+
+    Examples
+    --------
+    A run of two steps written to a temporary folder gives a GIF of three frames
+    (``t = 0`` and the two steps):
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import imageio.v3 as iio
+    >>> import femsand as fs
+    >>> model = fs.VariationalModel(fs.Domain.disk(1.0, h=0.25), k=1.0,
+    ...                             source=fs.PointSource((0, 0), 1.0))
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     res = model.run(0.2, 0.1, output=Path(tmp) / "cone")
+    ...     gif = fs.animate(res, Path(tmp) / "cone.gif", window_size=(160, 120))
+    ...     print(gif.name, iio.imread(gif, index=None).shape)
+    cone.gif (3, 120, 160, 3)
     """
     _check_color_by(color_by)
     window_size = _check_window(window_size)

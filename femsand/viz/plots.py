@@ -20,6 +20,8 @@ from femsand.viz.snapshots import (
 from femsand.viz.style import PROFILE_FIELDS, _import, _new_figure, _save_figure
 from femsand.viz.surface import _label, _time_text
 
+__all__ = ["plot_profile", "plot_history"]
+
 
 # ---------------------------------------------------------------------- matplotlib
 def _select_times(source, times, time_index: int) -> list[Snapshot]:
@@ -123,6 +125,27 @@ def plot_profile(
         For unknown or unavailable fields, ``n < 2`` or a segment of length zero.
     FileNotFoundError, ImportError
         For a missing file or missing matplotlib.
+
+    Examples
+    --------
+    The height along a diameter through the apex of a cone: 101 samples, none above
+    the highest node (the P1 surface is linear between nodes):
+
+    >>> import numpy as np
+    >>> import matplotlib.pyplot as plt
+    >>> import femsand as fs
+    >>> res = fs.VariationalModel(fs.Domain.disk(1.0, h=0.25), k=1.0,
+    ...                           source=fs.PointSource((0, 0), 1.0)).run(0.2, 0.1)
+    >>> ax = fs.plot_profile(res, (-1, 0), (1, 0), n=101)
+    >>> height = [line for line in ax.lines if line.get_label() == "height $h$"][0]
+    >>> y = height.get_ydata()
+    >>> len(y), bool(0 < np.nanmax(y) <= res.h.max())
+    (101, True)
+    >>> plt.close(ax.figure)
+    >>> fs.plot_profile(res, (0, 0), (0, 0))
+    Traceback (most recent call last):
+    ...
+    femsand.errors.InputError: start and end of the profile coincide
     """
     from femsand.mesh.p1 import locate_points
 
@@ -355,6 +378,30 @@ def plot_history(source, png=None, *, balance: bool = True, title: str | None = 
     -------
     pathlib.Path or matplotlib.figure.Figure
         The PNG path if ``png`` is given, else the figure.
+
+    Raises
+    ------
+    InputError
+        For a source without times and volumes.
+    FileNotFoundError, ImportError
+        For a missing file or missing matplotlib.
+
+    Examples
+    --------
+    The volume curve is the result's volume; the lower panel holds the balance error:
+
+    >>> import numpy as np
+    >>> import matplotlib.pyplot as plt
+    >>> import femsand as fs
+    >>> res = fs.VariationalModel(fs.Domain.disk(1.0, h=0.25), k=1.0,
+    ...                           source=fs.PointSource((0, 0), 1.0)).run(0.2, 0.1)
+    >>> fig = fs.plot_history(res)
+    >>> len(fig.axes)
+    2
+    >>> volume = fig.axes[0].lines[0]
+    >>> bool(np.array_equal(volume.get_ydata(), res.volume))
+    True
+    >>> plt.close(fig)
     """
     hist = _history_of(source)
     mpl = _import("matplotlib", "plot_history")

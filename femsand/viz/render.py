@@ -9,6 +9,8 @@ from femsand.viz.animation import animate
 from femsand.viz.snapshots import _as_path
 from femsand.viz.surface import _check_color_by, plot_surface
 
+__all__ = ["render"]
+
 
 # ---------------------------------------------------------------------- command line
 def render(

@@ -14,6 +14,8 @@ import numpy as np
 from femsand.errors import InputError
 from femsand.viz.style import PROFILE_FIELDS
 
+__all__ = ["Snapshot", "load_series", "load_snapshot"]
+
 
 # ---------------------------------------------------------------------- data access
 @dataclass

@@ -7,6 +7,8 @@ import os
 import sys
 from pathlib import Path
 
+__all__ = ["COLOR_BY", "PROFILE_FIELDS"]
+
 #: Fields a 3D picture can be coloured by.
 COLOR_BY = ("h", "thickness", "flux", "m", "slope")
 

@@ -12,6 +12,8 @@ from femsand.errors import InputError
 from femsand.viz.snapshots import Snapshot, load_snapshot
 from femsand.viz.style import _STYLE, COLOR_BY, _pyvista
 
+__all__ = ["plot_surface"]
+
 
 # ---------------------------------------------------------------------- 3D rendering
 def _check_color_by(color_by: str) -> None:
@@ -441,6 +443,27 @@ def plot_surface(
         If ``source`` is a path that does not exist.
     ImportError
         If pyvista is not installed.
+
+    Examples
+    --------
+    A small picture of a cone, as an array and as a PNG file:
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import femsand as fs
+    >>> res = fs.VariationalModel(fs.Domain.disk(1.0, h=0.25), k=1.0,
+    ...                           source=fs.PointSource((0, 0), 1.0)).run(0.2, 0.1)
+    >>> image = fs.plot_surface(res, color_by="flux", window_size=(160, 120))
+    >>> image.shape, image.dtype.name, bool(image.std() > 0)
+    ((120, 160, 3), 'uint8', True)
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     png = fs.plot_surface(res, Path(tmp) / "cone.png", window_size=(160, 120))
+    ...     print(png.name, png.stat().st_size > 0)
+    cone.png True
+    >>> fs.plot_surface(res, color_by="colour")
+    Traceback (most recent call last):
+    ...
+    femsand.errors.InputError: unknown color_by 'colour'; choose one of 'h', ...
     """
     _check_color_by(color_by)
     window_size = _check_window(window_size)
