@@ -1,1 +1,3 @@
 """Diagnostics, exact solutions, profiles and refinement studies."""
+
+__all__: list[str] = []

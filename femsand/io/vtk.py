@@ -15,6 +15,8 @@ import numpy as np
 
 from femsand.io.files import atomic_path, atomic_write_text
 
+__all__ = ["pad3", "write_vtu", "SeriesWriter", "read_pvd"]
+
 
 def pad3(v: np.ndarray) -> np.ndarray:
     """Pad 2D vectors (n, 2) to 3 components, as ParaView expects."""

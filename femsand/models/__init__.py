@@ -2,3 +2,5 @@
 
 Each supplies its state, one step, its output fields and its record to the run
 engine (:mod:`femsand.run`)."""
+
+__all__: list[str] = []

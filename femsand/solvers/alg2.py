@@ -28,6 +28,8 @@ from femsand.errors import ConvergenceError
 from femsand.solvers.linalg import SPDSolver
 from femsand.solvers.projection import ProjectionProblem, ProjectionSolution
 
+__all__ = ["project_discs", "default_penalty", "solve_alg2"]
+
 
 def project_discs(v: np.ndarray, k: np.ndarray) -> np.ndarray:
     """Project each row of ``v`` (T, 2) onto the disc of radius ``k_T``."""

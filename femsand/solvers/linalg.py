@@ -18,6 +18,8 @@ import scipy.sparse.linalg as spla
 
 from femsand.errors import ConvergenceError
 
+__all__ = ["subnormal_flushing_available", "flush_subnormals", "AUTO_DIRECT_LIMIT", "SPDSolver"]
+
 # x86-64 MXCSR: flush-to-zero (results) and denormals-are-zero (inputs)
 _FTZ_DAZ = 0x8040
 _MXCSR_OFFSET = 28  # of fenv_t in glibc on x86-64

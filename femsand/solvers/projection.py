@@ -29,6 +29,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+__all__ = [
+    "ProjectionProblem",
+    "ProjectionSolution",
+    "warm_state",
+    "kkt_residuals",
+    "check_problem",
+]
+
 
 @dataclass
 class ProjectionProblem:
