@@ -25,9 +25,6 @@ PENDING = {
     "BCREResult",
     # modules
     "femsand.models.variational",
-    "femsand.models.bcre",
-    "femsand.models.bcre_discretisation",
-    "femsand.run.engine",
     "femsand.cli",
     "femsand.io.case",
 }
