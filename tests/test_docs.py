@@ -19,12 +19,8 @@ MODULES = ["femsand"] + sorted(m.name for m in pkgutil.walk_packages(fs.__path__
 #: entry when its docstrings (with Examples) or its ``__all__`` are done.
 PENDING = {
     # exported names
-    "VariationalModel",
-    "VariationalResult",
     "BCREModel",
-    "BCREResult",
     # modules
-    "femsand.models.variational",
     "femsand.cli",
     "femsand.io.case",
 }

@@ -125,6 +125,22 @@ class BCREResult(RunResult):
         The model's ``lam``.
     min_m : ndarray (S+1,)
         ``min m`` after every step (``>= 0``: discrete maximum principle).
+
+    Examples
+    --------
+    A small pile on an open disc: the stored volume (standing grains and grains in
+    transit) is what the source delivered minus what left, and ``m`` stays >= 0.
+
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> model = fs.BCREModel(fs.Domain.disk(1.0, h=0.25), nu=0.2, lam=0.02,
+    ...                      source=fs.DiskSource((0.0, 0.0), 0.3, 1.0))
+    >>> res = model.run(t_end=0.1)
+    >>> gap = res.stored_volume - (res.inflow - res.outflow)
+    >>> bool(np.abs(gap).max() < 1e-10), bool(res.min_m.min() >= 0.0)
+    (True, True)
+    >>> round(float(res.inflow[-1]), 10)
+    0.1
     """
 
     m: np.ndarray
@@ -385,9 +401,11 @@ class BCREModel(EngineModel):
 
     # ------------------------------------------------------------------ run engine
     def begin_run(self) -> None:
+        """Forget the Newton matrix an earlier run left."""
         self._lu, self._lu_at = None, None
 
     def initial_state(self) -> dict:
+        """The state at ``t = 0``: ``h = h0`` and no rolling layer."""
         return {"h": self.h0.copy(), "m": np.zeros(self.disc.N)}
 
     def advance(self, state: dict, t: float, dt: float, estimate: bool = True) -> StepOutcome:
@@ -395,6 +413,8 @@ class BCREModel(EngineModel):
         return self.step(state["h"], state["m"], t, dt, estimate=estimate)
 
     def record(self, state: dict) -> dict:
+        """Diagnostics of a time level: volume, rolling volume, stored volume
+        ``volume + lam * rolling_volume``, largest slope / k and smallest ``m``."""
         h, m, S = state["h"], state["m"], self.space
         vol, mvol = diagnostics.volume(S, h - self.h0), S.integrate(m)
         return {
@@ -406,9 +426,11 @@ class BCREModel(EngineModel):
         }
 
     def callback_args(self, state: dict) -> tuple:
+        """What a user callback receives after ``t``: ``(h, m)``."""
         return state["h"], state["m"]
 
     def snapshot(self, state: dict) -> tuple:
+        """What ``save_at`` keeps of a state: ``(h, m)``."""
         return state["h"].copy(), state["m"].copy()
 
     def parameters(self) -> dict:
@@ -422,6 +444,7 @@ class BCREModel(EngineModel):
         return {"lu_at": self._lu_at, "lu_dt": np.array(self._lu_dt)}
 
     def restore_solver_memory(self, memory: dict) -> None:
+        """Rebuild the reused Newton matrix where :meth:`solver_memory` says it was built."""
         self._lu, self._lu_at = None, None
         if "lu_at" in memory:
             x, dt = memory["lu_at"], float(memory["lu_dt"])
@@ -434,6 +457,7 @@ class BCREModel(EngineModel):
         return {"dt0": self.dt0, "dt_max": self.dt_max}
 
     def make_result(self, *, state, rolling_volume, min_m, **run) -> BCREResult:
+        """The :class:`BCREResult` of a run from the engine's record."""
         return BCREResult(
             h=state["h"],
             m=state["m"],

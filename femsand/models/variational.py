@@ -41,6 +41,8 @@ from femsand.solvers.ipm import solve_ipm
 from femsand.solvers.newton import cholmod_available
 from femsand.solvers.projection import ProjectionProblem, ProjectionSolution
 
+__all__ = ["VariationalModel", "VariationalResult", "SOLVERS", "auto_solver"]
+
 #: Solver backends of the projection step, their functions and default tolerances.
 SOLVERS = ("auto", "ipm", "al", "clarabel", "alg2")
 BACKENDS = {"ipm": solve_ipm, "clarabel": solve_clarabel, "al": solve_al, "alg2": solve_alg2}
@@ -101,6 +103,20 @@ class VariationalResult(RunResult):
         How often each step's active region had to grow before its certificate held.
     solver : str
         Backend of the projection step.
+
+    Examples
+    --------
+    A point source on a closed box (walls only): nothing leaves, the volume is what
+    was poured, and the flux vanishes where the surface is below the critical slope.
+
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> box = fs.Domain.rectangle((0, 0), (1, 1), h=0.2, open=[], wall="all")
+    >>> res = fs.VariationalModel(box, source=fs.PointSource((0.5, 0.5), 1.0)).run(0.2, 0.1)
+    >>> round(float(res.volume[-1]), 12), float(np.abs(res.outflow).max())
+    (0.2, 0.0)
+    >>> bool(res.min_thickness.min() >= -1e-9), res.flux.shape == (box.ntriangles, 2)
+    (True, True)
     """
 
     flux: np.ndarray
@@ -430,11 +446,13 @@ class VariationalModel(EngineModel):
 
     # ------------------------------------------------------------------ run engine
     def begin_run(self) -> None:
+        """Forget the warm start and the active region an earlier run left."""
         self._warm = None
         self._seed = np.zeros(self.space.nnodes, dtype=bool)
         self._halo = 1.0
 
     def initial_state(self) -> dict:
+        """The state at ``t = 0``: ``h = h0`` and no flux."""
         ntri = self.space.area.size
         return {"h": self.h0.copy(), "flux": np.zeros((ntri, 2))}
 
@@ -460,6 +478,8 @@ class VariationalModel(EngineModel):
         return np.hypot(flux[:, 0], flux[:, 1]) / self.k
 
     def record(self, state: dict) -> dict:
+        """Diagnostics of a time level: volume above the support, largest slope / k and
+        smallest thickness."""
         h, S = state["h"], self.space
         vol = diagnostics.volume(S, h - self.h0)
         return {
@@ -470,9 +490,11 @@ class VariationalModel(EngineModel):
         }
 
     def callback_args(self, state: dict) -> tuple:
+        """What a user callback receives after ``t``: ``(h, flux, m)``."""
         return state["h"], state["flux"], self._m(state["flux"])
 
     def snapshot(self, state: dict) -> tuple:
+        """What ``save_at`` keeps of a state: ``(h,)``."""
         return (state["h"].copy(),)
 
     def parameters(self) -> dict:
@@ -480,6 +502,8 @@ class VariationalModel(EngineModel):
         return {"mass": self.mass}
 
     def solver_memory(self) -> dict:
+        """What a checkpoint keeps so that a resumed run repeats the uninterrupted one:
+        the interior point's warm-start iterates and the last step's region."""
         mem = {k: v for k, v in (self._warm or {}).items() if isinstance(v, np.ndarray)}
         if self._seed is not None:
             mem["region_seed"] = self._seed
@@ -487,6 +511,7 @@ class VariationalModel(EngineModel):
         return mem
 
     def restore_solver_memory(self, memory: dict) -> None:
+        """Take back what :meth:`solver_memory` gave a checkpoint."""
         memory = dict(memory)
         seed = memory.pop("region_seed", None)
         self._seed = None if seed is None else seed.astype(bool)
@@ -494,6 +519,7 @@ class VariationalModel(EngineModel):
         self._warm = memory or None
 
     def make_result(self, *, state, **run) -> VariationalResult:
+        """The :class:`VariationalResult` of a run from the engine's record."""
         flux = state["flux"]
         return VariationalResult(
             h=state["h"],
