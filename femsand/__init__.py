@@ -36,7 +36,10 @@ from femsand.mesh.domain import Domain
 from femsand.models.bcre import BCREModel, BCREResult
 from femsand.models.variational import VariationalModel, VariationalResult
 from femsand.run.events import Event
+from femsand.run.cluster import sweep
 from femsand.run.results import RunResult
+from femsand.run.sweep import SweepError
+from femsand.run.sweep_table import SweepTable
 from femsand.viz import animate, plot_history, plot_profile, plot_surface
 
 __version__ = "0.1.0"
@@ -69,6 +72,9 @@ __all__ = [
     "animate",
     "refinement_study",
     "RefinementTable",
+    "sweep",
+    "SweepTable",
+    "SweepError",
     "analytic",
     "diagnostics",
     "__version__",

@@ -30,6 +30,10 @@ was expected.  Example::
     [output]
     folder = "out"                     # relative to the working directory
     name = "bin"
+
+    [sweep]                            # only for `femsand sweep`: runs over every
+    "model.k" = [0.6, 0.7, 0.8]        # combination of these values (key paths of
+    "sources.0.rate" = [0.5, 1.0]      # this file; zip = true pairs the lists)
 """
 
 from __future__ import annotations
@@ -62,6 +66,8 @@ class Case:
     events: list
     output: dict
     raw: dict = field(repr=False, default_factory=dict)
+    sweep: dict = field(default_factory=dict)
+    sweep_zip: bool = False
 
     # ------------------------------------------------------------ building the run
     def domain(self, refine: int | None = None):
@@ -235,7 +241,7 @@ def validate(raw: dict, path: Path) -> Case:
     """Check every key of a parsed case file; return the :class:`Case`."""
     _keys(
         raw,
-        ("mesh", "model", "sources", "time", "events", "output"),
+        ("mesh", "model", "sources", "time", "events", "output", "sweep"),
         "case",
         required=("mesh", "model", "time"),
     )
@@ -390,6 +396,7 @@ def validate(raw: dict, path: Path) -> Case:
     for k in ("vtk", "png"):
         if k in out and not isinstance(out[k], bool):
             raise CaseError(f"[output].{k}: expected true or false, got {out[k]!r}")
+    vary, zipped = sweep_table(raw.get("sweep", {}))
     return Case(
         path=path,
         mesh=mesh,
@@ -398,8 +405,40 @@ def validate(raw: dict, path: Path) -> Case:
         time=time,
         events=events,
         output=out,
-        raw=raw,
+        raw={k: v for k, v in raw.items() if k != "sweep"},
+        sweep=vary,
+        sweep_zip=zipped,
     )
+
+
+def sweep_table(table) -> tuple[dict, bool]:
+    """The ``[sweep]`` table as ``({key path: [values]}, zip)``.
+
+    Key paths may be quoted (``"sources.0.rate" = [...]``) or dotted TOML keys
+    (``model.k = [...]``, read as nested tables); each takes a non-empty list of values.
+    The key paths themselves are checked by :func:`femsand.run.sweep.plan_sweep`.
+    """
+    if not isinstance(table, dict):
+        raise CaseError(f"[sweep]: expected a table, got {_type_name(table)}")
+    zipped = table.get("zip", False)
+    if not isinstance(zipped, bool):
+        raise CaseError(f"[sweep].zip: expected true or false, got {zipped!r}")
+    vary: dict = {}
+
+    def walk(prefix, t):
+        for k, v in t.items():
+            key = f"{prefix}.{k}" if prefix else str(k)
+            if prefix == "" and k == "zip":
+                continue
+            if isinstance(v, dict):
+                walk(key, v)
+            elif isinstance(v, list) and v:
+                vary[key] = v
+            else:
+                raise CaseError(f"[sweep].{key}: expected a non-empty list of values, got {v!r}")
+
+    walk("", table)
+    return vary, zipped
 
 
 def load_case(path: str | Path) -> Case:
