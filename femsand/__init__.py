@@ -35,8 +35,8 @@ from femsand.inputs.sources import (
 from femsand.mesh.domain import Domain
 from femsand.models.bcre import BCREModel, BCREResult
 from femsand.models.variational import VariationalModel, VariationalResult
-from femsand.run.events import Event
 from femsand.run.cluster import sweep
+from femsand.run.events import Event
 from femsand.run.results import RunResult
 from femsand.run.sweep import SweepError
 from femsand.run.sweep_table import SweepTable

@@ -1,11 +1,13 @@
-"""Command line: ``femsand demo | run CASE.toml | converge CASE.toml | render RUN.pvd |
-info MESH``."""
+"""Command line: ``femsand demo | run CASE.toml | sweep CASE.toml | converge CASE.toml |
+render RUN.pvd | info MESH``."""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 
@@ -96,6 +98,66 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from femsand.io.case import load_case
+    from femsand.run.cluster import sweep
+    from femsand.run.sweep import parse_vary, plan_sweep
+
+    case = load_case(args.case)
+    vary = parse_vary(args.vary or [])
+    zipped = True if args.zip else None
+    plan = plan_sweep(case, vary, zip=zipped)  # every key path and value, before any run
+    out = args.out or str(Path(case.output.get("folder", "out")) / f"{plan.name}_sweep")
+    where = (
+        f"scheduler {args.scheduler}"
+        if args.scheduler
+        else (f"{args.workers or os.cpu_count()} local worker processes")
+    )
+    print(
+        f"femsand sweep {args.case}: {len(plan.runs)} runs over "
+        f"{', '.join(plan.keys)} ({'zip' if plan.zip else 'product'}) on {where}, into {out}"
+    )
+    client = None
+    if args.scheduler:
+        from distributed import Client
+
+        try:
+            client = Client(args.scheduler, timeout=args.timeout)
+        except OSError as exc:
+            print(
+                f"femsand: error: cannot reach the scheduler {args.scheduler}: {exc}",
+                file=sys.stderr,
+            )
+            return 2
+    t0 = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # failures are printed below
+            tab = sweep(
+                case,
+                vary,
+                zip=zipped,
+                workers=args.workers,
+                client=client,
+                output=out,
+                resume=args.resume,
+                progress=not args.quiet,
+                checkpoint_every=args.checkpoint_every,
+            )
+    finally:
+        if client is not None:
+            client.close()
+    print(tab)
+    reused = len(tab) - len(tab.executed)
+    print(
+        f"{len(tab.done)} of {len(tab)} runs done"
+        + (f" ({reused} finished earlier)" if reused else "")
+        + f", {len(tab.failed)} failed, in {time.perf_counter() - t0:.2f} s; "
+        f"wrote {Path(out) / 'sweep.csv'}"
+    )
+    return 1 if tab.failed else 0
+
+
 def _converge(args: argparse.Namespace) -> int:
     from femsand.analysis.refinement import refinement_study
     from femsand.io.case import load_case
@@ -169,6 +231,34 @@ def main(argv: list[str] | None = None) -> int:
         "--resume", action="store_true", help="continue an interrupted run from its checkpoint"
     )
     p.set_defaults(func=_run)
+    p = sub.add_parser(
+        "sweep",
+        help="run a case file over every combination of parameter values on a Dask cluster",
+    )
+    p.add_argument("case", help="case file; its [sweep] table, if any, lists values too")
+    p.add_argument(
+        "--vary",
+        action="append",
+        metavar="KEY=V1,V2,...",
+        help="values of one key path, e.g. model.k=0.6,0.8 or sources.0.rate=0.5,1 "
+        "(repeatable; adds to or replaces the keys of the [sweep] table)",
+    )
+    p.add_argument("--zip", action="store_true", help="pair the value lists instead of combining")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--workers", type=int, default=None, help="local worker processes (default: the cores)"
+    )
+    g.add_argument("--scheduler", default=None, help="address of a Dask scheduler, tcp://HOST:PORT")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to reach the scheduler")
+    p.add_argument("--out", default=None, help="sweep folder (default: [output].folder/NAME_sweep)")
+    p.add_argument(
+        "--resume", action="store_true", help="keep finished runs, continue interrupted ones"
+    )
+    p.add_argument(
+        "--checkpoint-every", type=int, default=10, help="steps between checkpoints (default 10)"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_sweep)
     p = sub.add_parser("converge", help="mesh-refinement study of a case file")
     p.add_argument("case", help="case file")
     p.add_argument("--levels", type=int, default=4, help="refinement levels (default 4)")
