@@ -106,6 +106,38 @@ CHECKS = {
 }
 
 
+def test_sweep_example_outflow_against_k(tmp_path):
+    mod = _load("sweep_bin")
+    tab = mod.main(out=str(tmp_path), small=True, workers=2)
+    assert _not_blank(tmp_path / "sweep_bin.png")
+    assert len(tab.done) == len(tab) == 3 and (tmp_path / "sweep_bin" / "sweep.csv").is_file()
+    k, vol, out = tab.column("k"), tab.column("volume"), tab.column("outflow")
+    assert np.allclose(vol + out, tab.column("inflow"), rtol=1e-9)
+    assert np.all(tab.column("max_slope_ratio") <= 1 + 1e-6)
+    # a steeper pile holds more and lets less spill, and lies below the roof k d
+    assert np.all(np.diff(k) > 0) and np.all(np.diff(vol) > 0) and np.all(np.diff(out) < 0)
+    dom = fs.Domain.from_file(mod.bundled_mesh("bin"))
+    x, y = dom.mesh.p
+    roof = p1_space(dom.mesh).integrate(analytic.open_distance(dom, x, y))
+    assert np.all(vol <= k * roof + 1e-9)
+    # the exact scaling h_k(t) = k h_1(t / k): slope 0.5 with half the step at half the
+    # time is half the pile of slope 1, to round-off
+    tab = fs.sweep(
+        mod.bin_run,
+        {"k": [0.5, 1.0], "dt": [0.125, 0.25], "t_end": [0.5, 1.0]},
+        zip=True,
+        workers=1,
+        output=tmp_path / "scaled",
+    )
+    a, b = tab.rows
+    assert a["steps"] == b["steps"] == 4
+    for m in ("volume", "outflow", "max_height"):
+        assert abs(a[m] / 0.5 - b[m]) <= 1e-12 * abs(b[m]), m
+    assert a["outflow"] > 0.01  # both piles reached the open side: the scaling covers spilling
+
+
 def test_every_example_is_tested():
-    # bcre_fig3 writes two series (one per nu) and is run by tests/test_bcre.py
-    assert sorted(NAMES + ["bcre_fig3"]) == sorted(p.stem for p in EXAMPLES.glob("*.py"))
+    # bcre_fig3 writes two series (one per nu) and is run by tests/test_bcre.py;
+    # sweep_bin writes a sweep (one series per run)
+    tested = NAMES + ["bcre_fig3", "sweep_bin"]
+    assert sorted(tested) == sorted(p.stem for p in EXAMPLES.glob("*.py"))
