@@ -4,6 +4,9 @@ resume without redoing finished runs, failed runs recorded while the others fini
 import copy
 import csv
 import json
+import subprocess
+import sys
+import textwrap
 
 import numpy as np
 import pytest
@@ -142,6 +145,79 @@ def test_a_killed_sweep_resumes_without_redoing_finished_runs(case, tmp_path, cl
         fs.sweep(case, {"model.k": [0.6, 0.7]}, client=client, output=out, resume=True)
 
 
+KILL_CASE = """
+import os, signal
+import femsand as fs
+
+def build(k):
+    dom = fs.Domain.disk(1.0, h=0.2)
+    model = fs.VariationalModel(dom, k=k, source=fs.PointSource((0.0, 0.0), 1.0))
+
+    def kill(t, *args):  # the whole sweep dies half-way through the run k = 0.8
+        if k == 0.8 and t > 0.45 and os.environ.get("FEMSAND_KILL_SWEEP"):
+            os.kill(os.getppid(), signal.SIGKILL)  # the driver, which started this worker
+            os._exit(1)
+
+    return model, {"t_end": 1.0, "dt": 0.125, "callback": kill}
+"""
+
+
+def test_a_sweep_killed_mid_run_resumes_from_checkpoints(tmp_path, client):
+    (tmp_path / "killcase.py").write_text(KILL_CASE)
+    out = tmp_path / "s"
+    ks = [0.6, 0.7, 0.8, 0.9]
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(tmp_path)!r})
+        import femsand as fs, killcase
+        if __name__ == "__main__":
+            fs.sweep(killcase.build, {{"k": {ks!r}}}, workers=1, output={str(out)!r},
+                     checkpoint_every=1)
+    """)
+    env = {**__import__("os").environ, "FEMSAND_KILL_SWEEP": "1"}
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env
+    )
+    assert proc.returncode == -9, proc.stderr
+    # runs 0 and 1 finished, run 2 was cut at t = 0.5 after its checkpoint, run 3 never ran
+    assert [(out / f"run_{i:03d}" / "result.json").is_file() for i in range(4)] == [
+        True,
+        True,
+        False,
+        False,
+    ]
+    assert float(load_checkpoint(out / "run_002" / "run.checkpoint.npz")["t"]) == 0.5
+    with open(out / "sweep.csv") as f:
+        assert [r["status"] for r in csv.DictReader(f)] == ["done", "done", "pending", "pending"]
+
+    sys.path.insert(0, str(tmp_path))
+    try:
+        import killcase
+
+        # workers that cannot import the function's module: a failed run, not a hang
+        with pytest.warns(UserWarning, match="1 of 1 sweep runs failed"):
+            tab = fs.sweep(killcase.build, {"k": [0.6]}, client=client, output=tmp_path / "x")
+        assert (
+            "cannot import the sweep function: No module named 'killcase'" in (tab.rows[0]["error"])
+        )
+        client.run(lambda p: sys.path.insert(0, p), str(tmp_path))  # now they can
+        tab = fs.sweep(killcase.build, {"k": ks}, client=client, output=out, resume=True)
+    finally:
+        sys.path.remove(str(tmp_path))
+        sys.modules.pop("killcase", None)
+    assert tab.executed == [2, 3] and [r["status"] for r in tab.rows] == ["done"] * 4
+    assert [r["resumed_from"] for r in tab.rows] == [0.0, 0.0, 0.5, 0.0]
+    for row in tab.rows:
+        model, kw = killcase.build(row["k"])
+        with threadpool_limits(limits=1):
+            res = model.run(t_end=kw["t_end"], dt=kw["dt"])
+        assert row["steps"] == 8
+        for m, v in (("volume", res.volume[-1]), ("max_height", res.h.max())):
+            assert _close(row[m], v), (row["run"], m)
+        ck = load_checkpoint(out / row["folder"].rsplit("/", 1)[-1] / "run.checkpoint.npz")
+        assert np.abs(ck["state:h"] - res.h).max() <= 1e-12
+
+
 def test_a_failing_run_is_recorded_and_the_rest_complete(case, tmp_path, client, capsys):
     # the group "spout" is not in the mesh: known only when a worker reads the mesh
     vary = {"mesh.open": ["open", "spout"], "model.k": [0.6, 0.9]}
@@ -203,3 +279,14 @@ def test_cli_sweep_on_a_scheduler(case, tmp_path, client, capsys):
         == 1
     )
     assert "run 0 failed: BoundaryError" in capsys.readouterr().out
+
+
+def test_workers_without_this_femsand_are_refused(case, tmp_path, client):
+    # a worker on which femsand's sweep runner cannot be imported (an older femsand)
+    client.run(lambda: sys.modules.__setitem__("femsand.run.sweep_task", None))
+    try:
+        with pytest.raises(fs.SweepError, match="2 worker.s. cannot run femsand sweeps"):
+            fs.sweep(case, {"model.k": [0.7]}, client=client, output=tmp_path / "s")
+    finally:
+        client.run(lambda: sys.modules.pop("femsand.run.sweep_task", None))
+    assert fs.sweep(case, {"model.k": [0.7]}, client=client, output=tmp_path / "s").done

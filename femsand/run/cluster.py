@@ -65,6 +65,27 @@ def _sys_path_plugin(paths):
     return SysPath()
 
 
+def _check_workers(client) -> None:
+    """Every worker must import this femsand's sweep runner (a worker with an older
+    femsand could not even receive the tasks)."""
+
+    def probe():
+        try:
+            import femsand.run.sweep_task  # noqa: F401
+
+            return None
+        except Exception as exc:
+            return f"{type(exc).__name__}: {exc}"
+
+    bad = {w: why for w, why in client.run(probe).items() if why}
+    if bad:
+        w, why = next(iter(bad.items()))
+        raise SweepError(
+            f"{len(bad)} worker(s) cannot run femsand sweeps, e.g. {w}: {why} "
+            "(install this version of femsand on every worker)"
+        )
+
+
 def _check_folder(out: Path, plan: SweepPlan, resume: bool) -> None:
     check_writable(out, "sweep output folder", folder=True)
     manifest = out / "sweep.json"
@@ -163,6 +184,11 @@ def sweep(
     out = Path(output).resolve()
     _check_folder(out, plan, resume)
 
+    payload = None
+    if not isinstance(plan.case, Case):
+        import cloudpickle
+
+        payload = cloudpickle.dumps(plan.case)
     rows: list = []
     tasks: list = []
     for run in plan.runs:
@@ -182,7 +208,7 @@ def sweep(
                 name=plan.name,
                 raw=run.raw,
                 case_path=str(plan.case.path.resolve()) if run.raw is not None else None,
-                build=None if run.raw is not None else plan.case,
+                build=None if run.raw is not None else payload,
                 resume=resume,
                 checkpoint_every=int(checkpoint_every),
             )
@@ -217,6 +243,7 @@ def _run_tasks(tasks, table: SweepTable, out: Path, workers, client, progress) -
     )
     futures = {}
     try:
+        _check_workers(client)
         for t in tasks:
             futures[
                 client.submit(

@@ -37,8 +37,11 @@ class RunTask:
     raw : dict or None
         The case file with the values put in; ``case_path`` resolves its relative paths.
     case_path : str or None
-    build : callable or None
-        ``build(**params) -> (model, run_kwargs)`` when the sweep varies a function.
+    build : bytes or callable or None
+        ``build(**params) -> (model, run_kwargs)`` when the sweep varies a function,
+        pickled (cloudpickle) by the driver and unpickled by :func:`execute`, so that a
+        worker that cannot import the function's module records a failed run instead
+        of failing to receive the task.
     resume : bool
         Continue from the run's checkpoint when it has one.
     checkpoint_every : int
@@ -109,7 +112,18 @@ def _worker_name() -> str:
 
 def _build(task: RunTask):
     if task.build is not None:
-        out = task.build(**task.params)
+        build = task.build
+        if isinstance(build, bytes):
+            import cloudpickle
+
+            try:
+                build = cloudpickle.loads(build)
+            except ImportError as exc:
+                raise ImportError(
+                    f"this worker cannot import the sweep function: {exc} (a function of "
+                    "a module must be importable on every worker, e.g. on its sys.path)"
+                ) from exc
+        out = build(**task.params)
         if not (isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], dict)):
             from femsand.errors import InputError
 
