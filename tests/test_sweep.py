@@ -164,10 +164,10 @@ def test_bad_sweep_tables(case, table, message):
 def test_shipped_sweep_case():
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "examples" / "cases" / "bin_sweep.toml"
+    path = Path(__file__).resolve().parents[1] / "examples" / "cases" / "bin_study.toml"
     plan = plan_sweep(path)
     assert plan.keys == ["model.k", "sources.0.rate"] and len(plan.runs) == 6
-    assert plan.name == "bin_sweep" and plan.runs[5].raw["model"]["k"] == 1.0
+    assert plan.name == "bin_study" and plan.runs[5].raw["model"]["k"] == 1.0
 
 
 def test_nothing_to_vary(case):

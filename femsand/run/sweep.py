@@ -16,6 +16,7 @@ into a copy of the case file, which is validated like a case file on disk
 from __future__ import annotations
 
 import copy
+import functools
 import inspect
 import itertools
 import json
@@ -98,18 +99,24 @@ class SweepPlan:
 
     def manifest(self) -> dict:
         """What identifies the sweep in its output folder (``sweep.json``)."""
-        if isinstance(self.case, Case):
-            what = str(self.case.path.resolve())
-        else:
-            what = (
-                f"{getattr(self.case, '__module__', '?')}.{getattr(self.case, '__qualname__', '?')}"
-            )
         return {
-            "case": what,
+            "case": _describe(self.case),
             "keys": list(self.keys),
             "zip": self.zip,
             "runs": [json.loads(_json(r.params)) for r in self.runs],
         }
+
+
+def _describe(case) -> str:
+    """The case file's path, or the function's qualified name (and a partial's
+    arguments)."""
+    if isinstance(case, Case):
+        return str(case.path.resolve())
+    fn, bound = case, ""
+    if isinstance(case, functools.partial):
+        fn = case.func
+        bound = f" with {_json({'args': list(case.args), 'keywords': case.keywords})}"
+    return f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', repr(fn))}{bound}"
 
 
 def _json(v) -> str:
