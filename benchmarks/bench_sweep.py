@@ -73,6 +73,7 @@ def main() -> None:
         print(
             f"{r:5d} {n:7d} {wall:8.2f} {tot:9.2f} {mean:10.3f} {base[r] / wall:8.2f} {diff:15.1e}"
         )
+    print(f"load at the end {os.getloadavg()[0]:.2f} (2 cores, shared)")
     print(
         "wall: whole sweep, cluster start and stop included; run s: each run's own wall "
         "time on its worker; speed-up: 1-worker wall / this wall, same round"
