@@ -101,12 +101,14 @@ def _run(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     from femsand.io.case import load_case
     from femsand.run.cluster import sweep
-    from femsand.run.sweep import parse_vary, plan_sweep
+    from femsand.run.sweep import SweepError, parse_vary, plan_sweep
 
     case = load_case(args.case)
     vary = parse_vary(args.vary or [])
     zipped = True if args.zip else None
     plan = plan_sweep(case, vary, zip=zipped)  # every key path and value, before any run
+    if args.workers is not None and args.workers < 1:
+        raise SweepError(f"--workers must be a positive integer, got {args.workers}")
     out = args.out or str(Path(case.output.get("folder", "out")) / f"{plan.name}_sweep")
     where = (
         f"scheduler {args.scheduler}"
@@ -114,7 +116,7 @@ def _sweep(args: argparse.Namespace) -> int:
         else (f"{args.workers or os.cpu_count()} local worker processes")
     )
     print(
-        f"femsand sweep {args.case}: {len(plan.runs)} runs over "
+        f"femsand sweep {args.case}: {len(plan.runs)} run{'s' if len(plan.runs) != 1 else ''} over "
         f"{', '.join(plan.keys)} ({'zip' if plan.zip else 'product'}) on {where}, into {out}"
     )
     client = None

@@ -109,6 +109,7 @@ def test_sweep_on_two_workers_equals_the_runs_one_by_one(case, tmp_path, client)
         "sources.0.rate": 0.5,
     }
     assert (folder / "bin.pvd").is_file() and len(list((folder / "bin").glob("*.vtu"))) == 5
+    assert not list((tmp_path / "s").rglob("*.tmp"))  # every file renamed into place
 
 
 def test_a_killed_sweep_resumes_without_redoing_finished_runs(case, tmp_path, client):
