@@ -431,6 +431,29 @@ def test_stale_locks_are_taken_over_with_a_warning(tmp_path):
             _model().run(0.2, DT, output=str(tmp_path / "run"))
 
 
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_the_lock_of_an_exited_unreaped_process_is_stale(tmp_path):
+    """A run killed together with its parent stays a zombie until someone reaps it: it
+    still has a pid and a start time, but it is gone."""
+    import socket
+
+    from femsand.io.lock import _proc_stat
+
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.3)"])
+    ticks = _proc_stat(child.pid)[1]
+    deadline = time.time() + 30
+    while _proc_stat(child.pid)[0] != "Z" and time.time() < deadline:
+        time.sleep(0.02)
+    try:
+        _write_lock(
+            tmp_path / "run.lock", pid=child.pid, host=socket.gethostname(), start_ticks=ticks
+        )
+        with pytest.warns(RuntimeWarning, match=f"stale lock .*pid {child.pid} "):
+            _model().run(0.2, DT, output=str(tmp_path / "run"))
+    finally:
+        child.wait()
+
+
 def test_a_lock_from_another_host_is_refused(tmp_path):
     _write_lock(tmp_path / "run.lock", pid=1, host="node-17.cluster")
     with pytest.raises(fs.InputError, match="pid 1 on node-17.cluster.*delete the lock"):

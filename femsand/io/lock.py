@@ -22,25 +22,38 @@ from femsand.errors import InputError
 __all__ = ["RunLock"]
 
 
-def _start_ticks(pid: int) -> int | None:
-    """Start time of process ``pid`` in clock ticks since boot (Linux), else None."""
+def _proc_stat(pid: int) -> tuple[str, int] | None:
+    """State letter and start time (clock ticks since boot) of process ``pid`` from
+    ``/proc`` (Linux), else None."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return None
-    return int(stat.rsplit(")", 1)[1].split()[19])
+    fields = stat.rsplit(")", 1)[1].split()
+    return fields[0], int(fields[19])
+
+
+def _start_ticks(pid: int) -> int | None:
+    """Start time of process ``pid`` in clock ticks since boot (Linux), else None."""
+    stat = _proc_stat(pid)
+    return None if stat is None else stat[1]
 
 
 def _alive(pid: int, ticks: int | None) -> bool:
-    """Whether process ``pid`` (started at ``ticks``, if known) still runs on this host."""
+    """Whether process ``pid`` (started at ``ticks``, if known) still runs on this host:
+    it exists, is not a zombie (exited, not yet reaped) and, where known, started at
+    ``ticks`` (not a younger process that reuses the pid)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:  # exists, owned by someone else
         pass
-    now = _start_ticks(pid)
-    return ticks is None or now is None or now == ticks
+    stat = _proc_stat(pid)
+    if stat is None:
+        return True
+    state, now = stat
+    return state not in ("Z", "X") and (ticks is None or now == ticks)
 
 
 class RunLock:

@@ -17,7 +17,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from femsand.io.case import Case
-from femsand.io.checkpoint import check_writable
+from femsand.io.files import check_writable
 from femsand.run.sweep import SweepError, SweepPlan, _json, plan_sweep
 from femsand.run.sweep_table import SweepTable
 from femsand.run.sweep_task import RunTask, execute, read_row, write_json

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from femsand.errors import InputError
+from femsand.io.files import atomic_path
 
 __all__ = ["SweepTable", "METRICS"]
 
@@ -115,12 +116,10 @@ class SweepTable:
         precision.  Returns the path."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "w", newline="") as f:
+        with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
             f.write(self.csv_text())
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
         return path
 
     def __str__(self) -> str:

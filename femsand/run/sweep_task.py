@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from femsand.io.files import atomic_path
+
 __all__ = ["RunTask", "execute", "result_row", "read_row", "write_json"]
 
 
@@ -62,12 +64,10 @@ def write_json(path: Path, data) -> None:
     """Write ``data`` as JSON, atomically."""
     from femsand.run.sweep import _json
 
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
         f.write(json.dumps(json.loads(_json(data)), indent=1))
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def read_row(folder: str | Path) -> dict | None:
