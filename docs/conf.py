@@ -51,7 +51,7 @@ html_theme_options = {"navigation_with_keys": False, "show_toc_level": 2}
 html_static_path = ["_static"]
 html_css_files = ["femsand.css"]
 # pages without sub-pages need no section navigation
-SINGLE_PAGES = ("index", "install", "theory", "benchmarks", "extending", "changelog")
+SINGLE_PAGES = ("index", "install", "theory", "benchmarks", "extending", "scaling", "changelog")
 html_sidebars = {page: [] for page in SINGLE_PAGES}
 
 # Maths is rendered by MathJax (from its CDN) when the pages are read.  To read them

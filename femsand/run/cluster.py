@@ -167,6 +167,27 @@ def sweep(
     -----
     UserWarning
         When runs failed (their rows hold the error; the others ran to the end).
+
+    Examples
+    --------
+    Two angles of repose on a small bin, on an in-process cluster (``workers=N``
+    starts a LocalCluster of N processes instead):
+
+    >>> import tempfile
+    >>> import femsand as fs
+    >>> from distributed import Client
+    >>> def case(k):
+    ...     dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.25, open="bottom")
+    ...     model = fs.VariationalModel(dom, k=k, source=fs.DiskSource((0.5, 0.5), 0.2, 1.0))
+    ...     return model, {"t_end": 0.2, "dt": 0.1}
+    >>> client = Client(processes=False, n_workers=1, threads_per_worker=1,
+    ...                 dashboard_address=None)
+    >>> tab = fs.sweep(case, {"k": [0.5, 1.0]}, client=client, output=tempfile.mkdtemp())
+    >>> client.close()
+    >>> [r["status"] for r in tab.rows]
+    ['done', 'done']
+    >>> [round(float(v), 12) for v in tab.column("inflow")]
+    [0.2, 0.2]
     """
     _validate_workers(workers)
     if (

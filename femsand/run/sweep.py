@@ -44,7 +44,18 @@ _BARE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-./]*$")
 
 class SweepError(InputError):
     """A sweep that cannot run: a bad ``--vary`` spec, key path or value, lists of
-    unequal length under ``zip``, or an output folder holding another sweep."""
+    unequal length under ``zip``, or an output folder holding another sweep.
+
+    Examples
+    --------
+    >>> from femsand.run.sweep import parse_vary
+    >>> parse_vary(["model.k=0.6,0.8"])
+    {'model.k': [0.6, 0.8]}
+    >>> parse_vary(["model.k"])
+    Traceback (most recent call last):
+        ...
+    femsand.run.sweep.SweepError: --vary 'model.k': expected KEY=VALUE[,VALUE...], ...
+    """
 
 
 @dataclass(frozen=True)

@@ -66,6 +66,17 @@ class SweepTable:
     executed : list of int
         Indices of the runs computed by the call that returned the table (the others
         were finished already and read back on resume).
+
+    Examples
+    --------
+    >>> from femsand import SweepTable
+    >>> tab = SweepTable(["model.k"], [
+    ...     {"run": 0, "model.k": 0.6, "status": "done", "outflow": 0.25},
+    ...     {"run": 1, "model.k": 0.8, "status": "failed", "error": "InputError: k"}])
+    >>> len(tab), tab.column("model.k").tolist(), [r["run"] for r in tab.failed]
+    (2, [0.6, 0.8], [1])
+    >>> tab.column("outflow").tolist()
+    [0.25, nan]
     """
 
     keys: list
@@ -77,6 +88,8 @@ class SweepTable:
 
     @property
     def columns(self) -> list[str]:
+        """Column names: ``run``, the key paths, the metrics, ``outflow:<part>`` for
+        every open part seen, then worker, folder and error."""
         parts = sorted({k for r in self.rows for k in r if k.startswith("outflow:")})
         return ["run", *self.keys, *METRICS, *parts, *_TAIL]
 
@@ -103,6 +116,7 @@ class SweepTable:
         return np.array(vals, dtype=object)
 
     def csv_text(self) -> str:
+        """The table as CSV text (numbers to full precision)."""
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         cols = self.columns
