@@ -91,3 +91,52 @@ def open_distance(domain, x, y) -> np.ndarray:
 def disc_table_m(r, t: float, intensity: float, radius: float = 1.0, k: float = 1.0):
     r"""``m = |q| / k`` of :func:`disc_table_flux` (the flux magnitude per unit slope)."""
     return disc_table_flux(r, t, intensity, radius, k) / k
+
+
+def pit_height(t: float, slope: float, rate: float = 1.0, k: float = 1.0) -> float:
+    r"""Apex height of the pile a point source of rate ``Q`` builds at the bottom of a
+    conical pit :math:`h_0 = s r` steeper than ``k`` (``s > k``), with no outflow:
+    :math:`h = \max(h_0, H - k r)` holds :math:`\pi H^3 / (3 (s + k)^2) = Q t`."""
+    return float(np.cbrt(3.0 * (slope + k) ** 2 * rate * t / np.pi))
+
+
+def pit(x, y, t: float, slope: float, center=(0.0, 0.0), rate: float = 1.0, k: float = 1.0):
+    r"""Surface :math:`h = \max(s r, H(t) - k r)` of :func:`pit_height` (support
+    included)."""
+    r = np.hypot(np.asarray(x) - center[0], np.asarray(y) - center[1])
+    return np.maximum(slope * r, pit_height(t, slope, rate, k) - k * r)
+
+
+def _hill_volume(H: float, slope: float, radius: float, k: float) -> float:
+    """Volume of ``max(h0, (H - k r)^+) - h0`` on the hill ``h0 = s (R0 - r)^+``."""
+    s, R0 = slope, radius
+    r1 = H / k
+    rs = min(max((s * R0 - H) / (s - k), 0.0), R0)
+    pile = 2 * np.pi * ((H * r1**2 / 2 - k * r1**3 / 3) - (H * rs**2 / 2 - k * rs**3 / 3))
+    hill = 2 * np.pi * s * ((R0 * R0**2 / 2 - R0**3 / 3) - (R0 * rs**2 / 2 - rs**3 / 3))
+    return float(pile - hill)
+
+
+def hill_height(t: float, slope: float, radius: float, rate: float = 1.0, k: float = 1.0):
+    r"""Height ``H`` of the pile :math:`h = \max(h_0, (H - k r)^+)` that a point source
+    of rate ``Q`` on the apex of the steep conical hill :math:`h_0 = s (R_0 - r)^+`
+    (``s > k``) has built at time ``t``: the grains run down the bare face and stop at
+    its foot, where the pile leans on the face up to the radius
+    :math:`r^* = (s R_0 - H) / (s - k)`.  ``H`` solves ``V(H) = Q t`` (valid while
+    :math:`k R_0 \le H \le s R_0`: the pile has passed the foot and not buried the apex).
+    """
+    from scipy.optimize import brentq
+
+    V = rate * t
+    lo, hi = k * radius, slope * radius
+    if not _hill_volume(lo, slope, radius, k) <= V <= _hill_volume(hi, slope, radius, k):
+        raise ValueError("the pile is outside the range of this solution (k R0 <= H <= s R0)")
+    return float(brentq(lambda H: _hill_volume(H, slope, radius, k) - V, lo, hi, xtol=1e-14))
+
+
+def hill(x, y, t: float, slope: float, radius: float, center=(0.0, 0.0), rate=1.0, k=1.0):
+    r"""Surface :math:`h = \max(h_0, (H(t) - k r)^+)` of :func:`hill_height` (support
+    included)."""
+    r = np.hypot(np.asarray(x) - center[0], np.asarray(y) - center[1])
+    h0 = slope * np.maximum(radius - r, 0.0)
+    return np.maximum(h0, np.maximum(hill_height(t, slope, radius, rate, k) - k * r, 0.0))

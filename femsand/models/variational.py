@@ -26,11 +26,11 @@ import scipy.sparse as sp
 
 from femsand.analysis import diagnostics
 from femsand.errors import ConvergenceError, InputError
-from femsand.inputs.fields import check_support, nodal_field, triangle_field
+from femsand.inputs.fields import nodal_field, triangle_field
 from femsand.inputs.sources import SourceLike, as_source
 from femsand.mesh.domain import Domain
 from femsand.mesh.p1 import P1Space, p1_space
-from femsand.models import region
+from femsand.models import region, steep
 from femsand.run.engine import EngineModel, StepOutcome
 from femsand.run.events import Configuration
 from femsand.run.results import RunResult
@@ -99,6 +99,12 @@ class VariationalResult(RunResult):
         Share of the free nodes each step solved for (1 on the whole mesh).
     region_retries : ndarray of int (S,)
         How often each step's active region had to grow before its certificate held.
+    cover_passes : ndarray of int (S,)
+        Passes of the fixed point on the bare set in each step (supports steeper than
+        ``k``; 1 otherwise).
+    bare : ndarray of bool (N,)
+        Nodes held bare at the final time (supports steeper than ``k``; all False
+        otherwise).
     solver : str
         Backend of the projection step.
     """
@@ -110,6 +116,8 @@ class VariationalResult(RunResult):
     volume_drift: np.ndarray = field(default_factory=lambda: np.zeros(0))
     region_fraction: np.ndarray = field(default_factory=lambda: np.zeros(0))
     region_retries: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    cover_passes: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    bare: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
 class VariationalModel(EngineModel):
@@ -122,7 +130,11 @@ class VariationalModel(EngineModel):
     k : float, array (T,) or callable f(x, y)
         Tangent of the angle of repose, ``> 0`` (per triangle if an array or function).
     support : float, array (N,) or callable f(x, y)
-        Support surface ``h0`` (nodal).  It must satisfy ``|grad h0| <= k``.
+        Support surface ``h0`` (nodal), finite.  Where it is steeper than ``k`` the
+        general model applies (:mod:`femsand.models.steep`): ``h >= h0``, the slope
+        bounded by ``k`` where sand lies, grains running down bare steep faces; each
+        step is then solved on the whole mesh.  Supports with ``|grad h0| <= k``
+        give the convex variational inequality, unchanged.
     source : Source, callable w(x, y, t), float or list, optional
         Source intensity ``w >= 0`` (see :func:`femsand.inputs.sources.as_source`).
     solver : {"auto", "ipm", "al", "clarabel", "alg2"}
@@ -158,8 +170,8 @@ class VariationalModel(EngineModel):
     Raises
     ------
     InputError
-        For a non-positive or non-finite ``k``, a NaN support, a support steeper
-        than ``k``, an unknown solver or an invalid source.
+        For a non-positive or non-finite ``k``, a NaN or infinite support, an
+        unknown solver or an invalid source.
 
     Examples
     --------
@@ -214,9 +226,12 @@ class VariationalModel(EngineModel):
     adaptive = False
     history_columns: tuple[str, ...] = ()
 
+    #: Largest number of passes of the bare-set fixed point in one step.
+    max_cover_passes = 25
+
     def check_configuration(self, cfg: Configuration, when: str = "") -> None:
-        """Refuse a configuration whose ``k`` the support is steeper than."""
-        check_support(self.space, self.h0, cfg.k, when)
+        """Every configuration is admissible: a support steeper than its ``k`` takes
+        the general model."""
 
     def configure(self, cfg: Configuration) -> None:
         """Set the admissible set (open part, k) and the source; assemble the step data.
@@ -251,6 +266,19 @@ class VariationalModel(EngineModel):
         self._warm: dict | None = None
         self._seed: np.ndarray | None = None  # nodes that carried flux last step
         self._halo = 1.0  # factor of the region's halo, learnt from failed certificates
+        self.steep = steep.classify(S, self.h0, cfg.k, self._open_mask)
+        self._kind_cache: dict = {}
+        if self.steep is None:
+            self._bare = None
+        else:
+            kn = np.full(n, np.inf)
+            np.minimum.at(kn, S.mesh.t.ravel(), np.tile(cfg.k, 3))
+            self._k_node = kn
+            old = getattr(self, "_bare", None)
+            if old is None or old.shape != (n,):
+                old = np.ones(n, dtype=bool)
+            self._bare = old & self.steep.eligible
+            self._absorbed = np.zeros(n)
 
     def load(self, t0: float, t1: float | None = None) -> np.ndarray:
         """Nodal source load ``F_i = int w phi_i``: at ``t0``, or its mean over
@@ -289,6 +317,8 @@ class VariationalModel(EngineModel):
             share of the free nodes solved for) and ``region_retries``.
         """
         F = self.load(t, t + dt)
+        if self.steep is not None:
+            return self._step_steep(h, F, dt, warm)
         out, failed = None, 0
         if self.region == "auto" and self._seed is not None:
             out, failed = self._step_on_region(h, F, dt, warm)
@@ -305,6 +335,152 @@ class VariationalModel(EngineModel):
             seed[self.space.mesh.t[:, act > 1e-8 * act.max()].ravel()] = True
         self._seed = seed
         return out
+
+    # ------------------------------------------------------------------ steep supports
+    def _kind_problem(self, bare: np.ndarray):
+        """The projection of a bare set: free nodes, held nodes (open boundary and bare,
+        both at ``h0``), the triangles with a free node and their bounds (``k`` on the
+        covered ones, ``max(k, |grad h0|)`` where a node is bare).  The last one is
+        kept, so that consecutive steps with the same bare set reuse its factorisation."""
+        key = bare.tobytes()
+        hit = self._kind_cache.get("key")
+        if hit == key:
+            return self._kind_cache["value"]
+        S, M, mesh = self.space, self.M, self.space.mesh
+        held_mask = self._open_mask | bare
+        f = np.flatnonzero(~held_mask)
+        tris = np.flatnonzero((~held_mask)[mesh.t].any(axis=0))
+        nodes = np.unique(mesh.t[:, tris].ravel())
+        held = nodes[held_mask[nodes]]
+        has_bare = bare[mesh.t].any(axis=0)
+        kk = np.where(has_bare, self.steep.bound, self.k)
+        Mf = M[f]
+        Gx, Gy = S.Gx[tris], S.Gy[tris]
+        hD = self.h0[held]
+        problem = ProjectionProblem(
+            M=Mf[:, f].tocsr(),
+            b=np.zeros(f.size),
+            Gx=Gx[:, f].tocsr(),
+            Gy=Gy[:, f].tocsr(),
+            c=np.column_stack((Gx[:, held] @ hD, Gy[:, held] @ hD)),
+            area=S.area[tris],
+            k=kk[tris],
+            coords=S.mesh.p[:, f].T,
+        )
+        value = (problem, f, held, tris, Mf[:, held].tocsr(), ~has_bare)
+        self._kind_cache = {"key": key, "value": value}
+        return value
+
+    def _thickness_eps(self, h: np.ndarray) -> float:
+        """Thickness below which a node counts as bare: far above the solvers' error
+        in ``h`` (about 1e-6 of its range at the default tolerances), far below a
+        mesh cell's worth of sand on the tested meshes."""
+        scale = max(float(np.ptp(self.h0)), float(np.max(h - self.h0)), 1e-300)
+        return 1e-6 * scale
+
+    def _step_steep(self, h, F, dt, warm):
+        """One step of the general model (supports steeper than ``k``): the projection
+        with the bare nodes held at ``h0`` and their absorbed volume routed down the
+        support, iterated on the bare set (:mod:`femsand.models.steep`)."""
+        S, M, ss, n = self.space, self.M, self.steep, self.space.nnodes
+        d = h - self.h0
+        eps = self._thickness_eps(h)
+        bare = self._bare.copy()
+        bare &= d <= eps
+        frozen = np.zeros(n, dtype=bool)
+        # first guess of the absorbed volume: the source and the sand on bare nodes,
+        # plus what the slopes pushed into them in the previous step
+        direct = dt * F + M @ (h - np.where(bare, self.h0, h))
+        absorbed = np.where(bare, direct + self._absorbed, 0.0)
+        warm = dict(warm or {})
+        seen = {bare.tobytes()}
+        iters = solves = 0
+        vol_scale = float(dt * np.abs(F).sum())
+        for npass in range(1, self.max_cover_passes + 1):
+            delivered, carried = ss.route(bare, absorbed)
+            load = np.where(bare, 0.0, dt * F) + delivered  # volumes of the step
+            problem, f, held, tris, MfD, covered = self._kind_problem(bare)
+            b = M[f] @ h + load[f] - MfD @ self.h0[held]
+            problem = dataclasses.replace(problem, b=b)
+            if warm.get("x") is None or np.shape(warm["x"]) != (f.size,):
+                warm["x"] = np.maximum(h[f], self.h0[f])
+            sol = self._solve(problem, warm)
+            iters += sol.iterations
+            solves += sol.linear_solves
+            warm = dict(sol.state)
+            h_new = self.h0.copy()
+            h_new[f] = sol.x
+            lam = np.zeros((S.area.size, 2))
+            lam[tris] = sol.lam
+            # reaction of every row: zero on the free ones, minus the absorbed volume on
+            # the bare ones, minus the outflow on the open boundary
+            reaction = (
+                M @ (h_new - h)
+                - np.where(bare, dt * F, load)
+                + S.Gx.T @ (S.area * lam[:, 0])
+                + S.Gy.T @ (S.area * lam[:, 1])
+            )
+            got = np.where(bare, -reaction, 0.0)
+            scale = vol_scale + float(np.abs(got).sum()) + float(np.abs(M @ (h_new - h)).sum())
+            mismatch = float(np.abs(got - absorbed).sum())
+            eps_a = 1e-9 * max(scale, 1e-300)
+            new_bare = steep.cover_update(
+                ss, self._k_node, bare, frozen, h_new, self.h0, got, eps, eps_a
+            )
+            same = np.array_equal(new_bare, bare)
+            if same and mismatch <= 1e-10 * max(scale, 1e-300):
+                break
+            if not same:
+                key = new_bare.tobytes()
+                if key in seen:
+                    warnings.warn(
+                        f"the bare set of a steep support cycles after {npass} passes "
+                        f"(absorbed-volume mismatch {mismatch:.2e} of {scale:.2e}); the "
+                        f"last pass is kept",
+                        RuntimeWarning,
+                        stacklevel=4,
+                    )
+                    break
+                seen.add(key)
+            bare = new_bare
+            absorbed = np.where(bare, got, 0.0)
+            if not same:
+                # the source and the sand of the nodes that just became bare
+                absorbed = np.where(bare & (absorbed == 0.0), direct, absorbed)
+        else:
+            warnings.warn(
+                f"the bare set of a steep support did not settle in {self.max_cover_passes} "
+                f"passes (absorbed-volume mismatch {mismatch:.2e} of {scale:.2e}); the "
+                f"last pass is kept",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+        ratio = diagnostics.max_slope_ratio(S, h_new, np.where(covered, self.k, np.inf))
+        if not ratio <= 1.0 + 1e-3:
+            raise ConvergenceError(
+                f"the {self.solver} solver reported success but a covered triangle is "
+                f"steeper than k (max |grad h| / k = {ratio:.6g})",
+                residual=float(ratio - 1.0),
+                iterations=iters,
+            )
+        self._bare = bare
+        self._absorbed = np.where(bare, got - np.where(bare, direct, 0.0), 0.0)
+        out = np.zeros_like(h)
+        d_open = self.fixed
+        out[d_open] = -reaction[d_open]
+        flux_routed = ss.flux(S.mesh.p, carried, dt)
+        lam_total = lam - dt * flux_routed  # q = -lam / dt
+        drift = float((M @ (h_new - h)).sum() - dt * F.sum() + out.sum())
+        sol.iterations, sol.linear_solves = iters, solves
+        sol.lam = lam_total
+        sol.residuals.update(
+            volume_drift=drift,
+            region_fraction=1.0,
+            region_retries=0,
+            cover_passes=npass,
+            absorbed_mismatch=mismatch,
+        )
+        return h_new, lam_total, out, sol
 
     def _step_on_whole(self, h, F, dt, warm):
         f, d, M = self.free, self.fixed, self.M
@@ -433,6 +609,9 @@ class VariationalModel(EngineModel):
         self._warm = None
         self._seed = np.zeros(self.space.nnodes, dtype=bool)
         self._halo = 1.0
+        if self.steep is not None:
+            self._bare = self.steep.eligible.copy()
+            self._absorbed = np.zeros(self.space.nnodes)
 
     def initial_state(self) -> dict:
         ntri = self.space.area.size
@@ -453,19 +632,28 @@ class VariationalModel(EngineModel):
                 "volume_drift": sol.residuals["volume_drift"] if self.fixed.size == 0 else np.nan,
                 "region_fraction": sol.residuals["region_fraction"],
                 "region_retries": sol.residuals["region_retries"],
+                "cover_passes": sol.residuals.get("cover_passes", 1),
             },
         )
 
     def _m(self, flux: np.ndarray) -> np.ndarray:
         return np.hypot(flux[:, 0], flux[:, 1]) / self.k
 
+    def covered(self) -> np.ndarray:
+        """Triangles whose slope is bounded by ``k`` now: all of them for supports
+        with ``|grad h0| <= k``, those without a bare node otherwise."""
+        if self.steep is None:
+            return np.ones(self.space.area.size, dtype=bool)
+        return ~self._bare[self.space.mesh.t].any(axis=0)
+
     def record(self, state: dict) -> dict:
         h, S = state["h"], self.space
         vol = diagnostics.volume(S, h - self.h0)
+        k = self.k if self.steep is None else np.where(self.covered(), self.k, np.inf)
         return {
             "volume": vol,
             "stored_volume": vol,
-            "max_slope_ratio": diagnostics.max_slope_ratio(S, h, self.k),
+            "max_slope_ratio": diagnostics.max_slope_ratio(S, h, k),
             "min_thickness": float(np.min(h - self.h0)),
         }
 
@@ -480,6 +668,9 @@ class VariationalModel(EngineModel):
         if self._seed is not None:
             mem["region_seed"] = self._seed
             mem["region_halo"] = np.array(self._halo)
+        if self.steep is not None:
+            mem["steep_bare"] = self._bare
+            mem["steep_absorbed"] = self._absorbed
         return mem
 
     def restore_solver_memory(self, memory: dict) -> None:
@@ -487,6 +678,11 @@ class VariationalModel(EngineModel):
         seed = memory.pop("region_seed", None)
         self._seed = None if seed is None else seed.astype(bool)
         self._halo = float(memory.pop("region_halo", 1.0))
+        bare = memory.pop("steep_bare", None)
+        absorbed = memory.pop("steep_absorbed", None)
+        if self.steep is not None and bare is not None:
+            self._bare = bare.astype(bool) & self.steep.eligible
+            self._absorbed = np.asarray(absorbed, dtype=float)
         self._warm = memory or None
 
     def make_result(self, *, state, **run) -> VariationalResult:
@@ -497,6 +693,7 @@ class VariationalModel(EngineModel):
             flux=flux,
             m=self._m(flux),
             solver=self.solver,
+            bare=np.zeros(self.h0.size, dtype=bool) if self._bare is None else self._bare.copy(),
             domain=self.initial_configuration.domain,
             **run,
         )
@@ -510,6 +707,8 @@ class VariationalModel(EngineModel):
             "support": self.h0,
             "boundary": self._boundary_tags,
         }
+        if self.steep is not None:
+            point["bare"] = self._bare.astype(float)
         cell = {
             "slope": diagnostics.slope(self.space, h),
             "flux": flux,

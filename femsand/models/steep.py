@@ -1,0 +1,236 @@
+r"""Supports steeper than the angle of repose: the general model of Prigozhin.
+
+Where the support is steeper than ``k`` the admissible set depends on the solution (a
+quasi-variational inequality):
+
+* the surface never lies below the support, :math:`h \ge h_0`;
+* the slope is bounded by ``k`` only where sand lies, :math:`|\nabla h| \le k` where
+  :math:`h > h_0`;
+* on a bare steep face (:math:`h = h_0`, :math:`|\nabla h_0| > k`) grains run down
+  without stopping, along the steepest descent of the support.
+
+Discretisation (P1, one implicit step).  A node is *steep* when one of its triangles
+is steeper than ``k``.  A steep node that is not on the open boundary and has a lower
+edge neighbour may be **bare**: its height is held at ``h0`` (the contact set of
+:math:`h \ge h_0`) and whatever reaches it during the step -- its source, the sand it
+held, the flux the slope constraints push into it -- is its *absorbed* volume
+:math:`a_i = -r_i`, ``r`` the reaction of its row.  Sand does not stop on a bare node:
+its absorbed volume runs down the support's descending edges (multiple flow
+directions, each lower neighbour ``j`` getting the share
+:math:`(h_{0,i} - h_{0,j}) / L_{ij}` of the sum of these slopes), through further bare
+nodes, until it reaches a node that is not bare, which receives it as a source of the
+same step (an open-boundary node lets it out).  Holding bare nodes at ``h0`` keeps
+thin layers off bare faces: a projection that only bounds their slope by
+:math:`|\nabla h_0|` can lift a whole face by a constant, which keeps its slope.
+
+**A triangle is covered when none of its nodes is bare**: the P1 surface on it then
+carries sand at every node, so the sand is on the whole triangle and its slope is
+bounded by ``k``.  A triangle with a bare node is bounded by
+:math:`\max(k, |\nabla h_0|_T)`, which its support meets: the contact line of a pile
+on a steep face runs through such triangles (the exact surface has a kink there that
+P1 cannot resolve), and a bound ``k`` would force sand onto the bare node.
+Triangles whose nodes are all held need no constraint.
+
+The bare set is found by a fixed point in every step, starting from the previous
+step's:
+
+* a bare node becomes **covered** when a neighbour ``j`` with sand (thickness above
+  ``eps``) stands higher than ``k L_ij`` above its support (the pile would spill onto
+  it), or when sand reached it in the step and the neighbour stands less than
+  ``k L_ij`` below its support (the arriving grains can rest on the pile below at a
+  slope ``<= k``);
+* a node that is not bare and ends below its support by more than ``eps`` becomes
+  bare, and stays bare for the rest of the step (so that no node flips back and forth);
+* the step is repeated while the bare set changes or the absorbed volumes differ from
+  the ones routed at the start of the pass (both converge in one or two passes on the
+  tested cases).  A bare set seen before in the same step is a cycle: it is reported
+  with a warning and the last pass is kept; so is the pass limit.
+
+The flux on a bare face is the routed volume: an edge ``i -> j`` that carries the
+volume ``f`` during the step contributes :math:`f (x_j - x_i) / \tau` to
+:math:`\int q\,dx` (volume times displacement per unit time), shared by the triangles
+on the edge in proportion to their areas.  Elsewhere the flux is the multiplier of the
+slope constraint, as in the convex model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from femsand.mesh.p1 import P1Space
+
+__all__ = ["SteepSupport", "classify", "cover_update"]
+
+
+@dataclass
+class SteepSupport:
+    """What the general model needs to know about a support that is steeper than ``k``.
+
+    Attributes
+    ----------
+    steep : ndarray of bool (T,)
+        Triangles with :math:`|\\nabla h_0| > k` (relative margin 1e-9).
+    bound : ndarray (T,)
+        :math:`\\max(k, |\\nabla h_0|)`: the slope bound of a triangle with a bare node.
+    eligible : ndarray of bool (N,)
+        Nodes that may be bare: steep, not on the open boundary, with a lower neighbour.
+    edges : ndarray of int (2, E)
+        Mesh edges (the facets of the mesh), ``length`` their lengths.
+    src, dst, share : ndarray (R,)
+        Routing of absorbed volume: from ``src`` to the lower neighbour ``dst`` the
+        fraction ``share`` (summing to 1 for every eligible node); ``edge`` the mesh
+        edge of each route.
+    edge_weight : sparse (T, E)
+        ``|T| / (sum of the areas of the triangles on the edge)`` for the triangles of
+        every edge: how a routed edge flux is shared.
+    """
+
+    steep: np.ndarray
+    bound: np.ndarray
+    eligible: np.ndarray
+    edges: np.ndarray
+    length: np.ndarray
+    src: np.ndarray
+    dst: np.ndarray
+    share: np.ndarray
+    edge: np.ndarray
+    edge_weight: sp.csr_matrix
+    nnodes: int
+
+    def route(self, bare: np.ndarray, absorbed: np.ndarray):
+        """Run the absorbed volume of the bare nodes down the support.
+
+        Solves :math:`x = a + P_{BB} x` for the throughput ``x`` of the bare nodes
+        (``P`` the routing shares; the bare nodes form a graph without cycles, as
+        every route descends), and returns the volume delivered to every node that
+        is not bare, shape (N,), and the volume carried by every route, shape (R,).
+        """
+        n = self.nnodes
+        a = np.where(bare, absorbed, 0.0)
+        on = bare[self.src]
+        src, dst, w = self.src[on], self.dst[on], self.share[on]
+        delivered = np.zeros(n)
+        carried = np.zeros(self.src.size)
+        if not bare.any() or not np.any(a):
+            return delivered, carried
+        idx = np.flatnonzero(bare)
+        pos = np.full(n, -1)
+        pos[idx] = np.arange(idx.size)
+        inner = bare[dst]
+        P = sp.csc_matrix(
+            (w[inner], (pos[dst[inner]], pos[src[inner]])), shape=(idx.size, idx.size)
+        )
+        A = (sp.identity(idx.size, format="csc") - P).tocsc()
+        x = np.atleast_1d(spla.spsolve(A, a[idx]))
+        through = np.zeros(n)
+        through[idx] = x
+        flow = w * through[src]
+        np.add.at(delivered, dst[~inner], flow[~inner])
+        carried[np.flatnonzero(on)] = flow
+        return delivered, carried
+
+    def flux(self, p: np.ndarray, carried: np.ndarray, dt: float) -> np.ndarray:
+        """Per-triangle flux (T, 2) of the routed volumes ``carried`` over a step ``dt``."""
+        d = p[:, self.dst] - p[:, self.src]  # displacement of every route
+        E = self.edges.shape[1]
+        mom = np.zeros((E, 2))
+        np.add.at(mom, self.edge, (carried * d).T)
+        return self.edge_weight @ mom / dt
+
+
+def classify(space: P1Space, h0: np.ndarray, k: np.ndarray, open_mask: np.ndarray):
+    """The :class:`SteepSupport` of a support, or None when no triangle is steeper than
+    ``k`` (then the model is the convex variational inequality)."""
+    from femsand.analysis.diagnostics import slope
+
+    mesh = space.mesh
+    s0 = slope(space, h0)
+    steep = s0 > k * (1.0 + 1e-9)
+    if not steep.any():
+        return None
+    n = mesh.p.shape[1]
+    t = mesh.t
+    steep_node = np.zeros(n, dtype=bool)
+    steep_node[t[:, steep].ravel()] = True
+    edges = mesh.facets
+    p = mesh.p
+    length = np.hypot(*(p[:, edges[1]] - p[:, edges[0]]))
+    # directed routes down every edge, from the higher node to the lower one
+    drop = h0[edges[0]] - h0[edges[1]]
+    fwd = drop > 0
+    src = np.where(fwd, edges[0], edges[1])
+    dst = np.where(fwd, edges[1], edges[0])
+    slope_e = np.abs(drop) / length
+    keep = (drop != 0) & steep_node[src] & ~open_mask[src]
+    eid = np.flatnonzero(keep)
+    src, dst, slope_e = src[keep], dst[keep], slope_e[keep]
+    total = np.bincount(src, weights=slope_e, minlength=n)
+    share = slope_e / total[src]
+    eligible = steep_node & ~open_mask & (total > 0)
+    # edge -> triangle sharing weights
+    f2t = mesh.f2t
+    area = space.area
+    rows, cols = [], []
+    for side in (0, 1):
+        ok = f2t[side] >= 0
+        rows.append(f2t[side][ok])
+        cols.append(np.flatnonzero(ok))
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    tot = np.bincount(cols, weights=area[rows], minlength=edges.shape[1])
+    W = sp.csr_matrix(
+        (area[rows] / tot[cols], (rows, cols)), shape=(area.size, edges.shape[1])
+    )
+    return SteepSupport(
+        steep=steep,
+        bound=np.maximum(k, s0),
+        eligible=eligible,
+        edges=edges,
+        length=length,
+        src=src,
+        dst=dst,
+        share=share,
+        edge=eid,
+        edge_weight=W,
+        nnodes=n,
+    )
+
+
+def cover_update(
+    ss: SteepSupport,
+    k_node: np.ndarray,
+    bare: np.ndarray,
+    frozen: np.ndarray,
+    h: np.ndarray,
+    h0: np.ndarray,
+    absorbed: np.ndarray,
+    eps: float,
+    eps_a: float,
+) -> np.ndarray:
+    """The bare set after a pass (see the module notes): bare nodes a pile reaches
+    become covered, nodes left below the support become bare (``frozen`` marks the
+    nodes that must stay bare for the rest of the step).
+
+    ``k_node`` is the smallest ``k`` of the triangles at each node.
+    """
+    new = bare.copy()
+    d = h - h0
+    a, b = ss.edges
+    L = ss.length
+    # a bare node i next to a node j with sand
+    cover = np.zeros_like(bare)
+    for i, j in ((a, b), (b, a)):
+        cand = bare[i] & ~bare[j] & (d[j] > eps)
+        kk = k_node[i]
+        spill = h[j] - kk * L > h0[i] + eps
+        rest = (absorbed[i] > eps_a) & (h[j] + kk * L > h0[i] + eps)
+        cover[i[cand & (spill | rest)]] = True
+    new &= ~(cover & ~frozen)
+    # a node that is not bare but lies below its support
+    sink = ss.eligible & ~bare & (d < -eps)
+    new |= sink
+    frozen |= sink
+    return new
