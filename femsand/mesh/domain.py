@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from skfem import MeshTri
 
-from femsand.errors import BoundaryError, MeshError
+from femsand.errors import BoundaryError, InputError, MeshError
 from femsand.mesh.p1 import triangle_geometry
 
 #: What ``open=`` and ``wall=`` accept: ``"all"``, ``"rest"``, a boundary-group name or
@@ -176,17 +176,24 @@ class Domain:
         center: tuple[float, float] = (0.0, 0.0),
         open: BoundarySpec = None,
         wall: BoundarySpec = None,
+        points=(),
     ) -> Domain:
         """Unstructured mesh of a disk (generated with gmsh), whole boundary open unless
         ``open`` or ``wall`` says otherwise.
 
-        The boundary group is named ``"circle"``.
+        The boundary group is named ``"circle"``.  ``points`` (pairs ``(x, y)`` strictly
+        inside the disk) become nodes of the mesh: the apex of a conical support, say,
+        whose P1 interpolant is otherwise cut off inside a triangle.
         """
         _check_size(radius, "radius")
         _check_size(h, "h")
+        pts = np.asarray(points, dtype=float).reshape(-1, 2) if len(points) else np.zeros((0, 2))
+        c = np.asarray(center, dtype=float)
+        if not (np.isfinite(pts).all() and (np.hypot(*(pts - c).T) < radius).all()):
+            raise InputError(f"points must lie strictly inside the disk, got {points!r}")
         from femsand.mesh.shapes import disk_mesh
 
-        return cls(disk_mesh(radius, h, center), open=open, wall=wall)
+        return cls(disk_mesh(radius, h, center, [tuple(q) for q in pts]), open=open, wall=wall)
 
     @classmethod
     def rectangle(

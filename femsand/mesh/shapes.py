@@ -75,12 +75,16 @@ def _facets_of_lines(mesh: MeshTri, lines: dict) -> dict:
     return out
 
 
-def disk_mesh(radius: float, h: float, center=(0.0, 0.0)) -> MeshTri:
-    """Unstructured triangle mesh of a disk, boundary group ``"circle"``."""
+def disk_mesh(radius: float, h: float, center=(0.0, 0.0), points=()) -> MeshTri:
+    """Unstructured triangle mesh of a disk, boundary group ``"circle"``; the interior
+    ``points`` are nodes of the mesh (e.g. the apex of a support)."""
 
     def build(gmsh):
-        gmsh.model.occ.addDisk(center[0], center[1], 0.0, radius, radius)
+        surf = gmsh.model.occ.addDisk(center[0], center[1], 0.0, radius, radius)
+        tags = [gmsh.model.occ.addPoint(float(x), float(y), 0.0) for x, y in points]
         gmsh.model.occ.synchronize()
+        if tags:
+            gmsh.model.mesh.embed(0, tags, 2, surf)
         return {"circle": [c for _, c in gmsh.model.getEntities(1)]}
 
     return _generate(build, h)

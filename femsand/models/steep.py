@@ -16,9 +16,8 @@ edge neighbour may be **bare**: its height is held at ``h0`` (the contact set of
 held, the flux the slope constraints push into it -- is its *absorbed* volume
 :math:`a_i = -r_i`, ``r`` the reaction of its row.  Sand does not stop on a bare node:
 its absorbed volume runs down the support's descending edges (multiple flow
-directions, each lower neighbour ``j`` getting the share
-:math:`(h_{0,i} - h_{0,j}) / L_{ij}` of the sum of these slopes), through further bare
-nodes, until it reaches a node that is not bare, which receives it as a source of the
+directions, each lower neighbour getting a share in proportion to the P1 two-point flux
+of :math:`-\nabla h_0` through the dual facet of the edge), through further bare nodes, until it reaches a node that is not bare, which receives it as a source of the
 same step (an open-boundary node lets it out).  Holding bare nodes at ``h0`` keeps
 thin layers off bare faces: a projection that only bounds their slope by
 :math:`|\nabla h_0|` can lift a whole face by a constant, which keeps its slope.
@@ -64,6 +63,13 @@ import scipy.sparse.linalg as spla
 from femsand.mesh.p1 import P1Space
 
 __all__ = ["SteepSupport", "classify", "cover_update"]
+
+#: Relative slack of the bound ``|grad h0|`` of a triangle with a bare node: the support
+#: itself is then strictly inside its cones, so that an interior point does not return
+#: a spurious multiplier (flux) on the many faces that are exactly at their bound with no
+#: sand moving; the sand it lets a node hold (``BOUND_SLACK |grad h0| L``) stays far
+#: below the thickness that counts as sand.
+BOUND_SLACK = 1e-6
 
 
 @dataclass
@@ -116,7 +122,7 @@ class SteepSupport:
         delivered = np.zeros(n)
         carried = np.zeros(self.src.size)
         if not bare.any() or not np.any(a):
-            return delivered, carried
+            return delivered, carried, np.zeros(n)
         idx = np.flatnonzero(bare)
         pos = np.full(n, -1)
         pos[idx] = np.arange(idx.size)
@@ -131,7 +137,7 @@ class SteepSupport:
         flow = w * through[src]
         np.add.at(delivered, dst[~inner], flow[~inner])
         carried[np.flatnonzero(on)] = flow
-        return delivered, carried
+        return delivered, carried, through
 
     def flux(self, p: np.ndarray, carried: np.ndarray, dt: float) -> np.ndarray:
         """Per-triangle flux (T, 2) of the routed volumes ``carried`` over a step ``dt``."""
@@ -140,6 +146,35 @@ class SteepSupport:
         mom = np.zeros((E, 2))
         np.add.at(mom, self.edge, (carried * d).T)
         return self.edge_weight @ mom / dt
+
+
+def _routes(space: P1Space, h0: np.ndarray, start: np.ndarray):
+    """Routes ``(src, dst, share)`` of the absorbed volume of the nodes ``start``.
+
+    A node sends its sand to its lower edge neighbours in proportion to the two-point
+    flux of the P1 stiffness (cotangent) weights, :math:`-K_{ij} (h_{0,i} - h_{0,j})`:
+    the drop of the edge times the length of the dual facet over it divided by the edge
+    length, which approximates the flux of :math:`-\nabla h_0` through the facet.  A
+    point source on the apex of a cone thus spreads evenly in angle (within 8 % per
+    octant on the tested meshes, against 25-40 % for shares by slope alone).  Edges with
+    a non-positive weight (opposite angles summing to more than pi) fall back to their
+    slope.
+    """
+    mesh = space.mesh
+    p, e = mesh.p, mesh.facets
+    n = p.shape[1]
+    drop = h0[e[0]] - h0[e[1]]
+    a = np.where(drop > 0, e[0], e[1])
+    b = np.where(drop > 0, e[1], e[0])
+    A = sp.diags(space.area)
+    K = (space.Gx.T @ A @ space.Gx + space.Gy.T @ A @ space.Gy).tocsr()
+    kij = -np.asarray(K[e[0], e[1]]).ravel()
+    length = np.hypot(*(p[:, e[1]] - p[:, e[0]]))
+    w = np.where(kij > 0, kij, 1e-3 / length) * np.abs(drop)
+    use = (drop != 0) & start[a]
+    src, dst, w = a[use], b[use], w[use]
+    total = np.bincount(src, weights=w, minlength=n)
+    return src, dst, w / total[src]
 
 
 def classify(space: P1Space, h0: np.ndarray, k: np.ndarray, open_mask: np.ndarray):
@@ -159,18 +194,15 @@ def classify(space: P1Space, h0: np.ndarray, k: np.ndarray, open_mask: np.ndarra
     edges = mesh.facets
     p = mesh.p
     length = np.hypot(*(p[:, edges[1]] - p[:, edges[0]]))
-    # directed routes down every edge, from the higher node to the lower one
-    drop = h0[edges[0]] - h0[edges[1]]
-    fwd = drop > 0
-    src = np.where(fwd, edges[0], edges[1])
-    dst = np.where(fwd, edges[1], edges[0])
-    slope_e = np.abs(drop) / length
-    keep = (drop != 0) & steep_node[src] & ~open_mask[src]
-    eid = np.flatnonzero(keep)
-    src, dst, slope_e = src[keep], dst[keep], slope_e[keep]
-    total = np.bincount(src, weights=slope_e, minlength=n)
-    share = slope_e / total[src]
-    eligible = steep_node & ~open_mask & (total > 0)
+    src, dst, share = _routes(space, h0, steep_node & ~open_mask)
+    eligible = np.zeros(n, dtype=bool)
+    eligible[src] = True
+    # the mesh edge of every route
+    lo, hi = np.minimum(edges[0], edges[1]), np.maximum(edges[0], edges[1])
+    keys = lo.astype(np.int64) * n + hi
+    order = np.argsort(keys)
+    rk = np.minimum(src, dst).astype(np.int64) * n + np.maximum(src, dst)
+    eid = order[np.searchsorted(keys[order], rk)]
     # edge -> triangle sharing weights
     f2t = mesh.f2t
     area = space.area
@@ -181,12 +213,10 @@ def classify(space: P1Space, h0: np.ndarray, k: np.ndarray, open_mask: np.ndarra
         cols.append(np.flatnonzero(ok))
     rows, cols = np.concatenate(rows), np.concatenate(cols)
     tot = np.bincount(cols, weights=area[rows], minlength=edges.shape[1])
-    W = sp.csr_matrix(
-        (area[rows] / tot[cols], (rows, cols)), shape=(area.size, edges.shape[1])
-    )
+    W = sp.csr_matrix((area[rows] / tot[cols], (rows, cols)), shape=(area.size, edges.shape[1]))
     return SteepSupport(
         steep=steep,
-        bound=np.maximum(k, s0),
+        bound=np.maximum(k, s0 * (1.0 + BOUND_SLACK)),
         eligible=eligible,
         edges=edges,
         length=length,
@@ -206,15 +236,16 @@ def cover_update(
     frozen: np.ndarray,
     h: np.ndarray,
     h0: np.ndarray,
-    absorbed: np.ndarray,
+    through: np.ndarray,
     eps: float,
-    eps_a: float,
+    c: float = 0.0,
 ) -> np.ndarray:
     """The bare set after a pass (see the module notes): bare nodes a pile reaches
     become covered, nodes left below the support become bare (``frozen`` marks the
     nodes that must stay bare for the rest of the step).
 
-    ``k_node`` is the smallest ``k`` of the triangles at each node.
+    ``k_node`` is the smallest ``k`` of the triangles at each node, ``through`` the
+    volume that ran through each bare node in the pass (:meth:`SteepSupport.route`).
     """
     new = bare.copy()
     d = h - h0
@@ -224,10 +255,7 @@ def cover_update(
     cover = np.zeros_like(bare)
     for i, j in ((a, b), (b, a)):
         cand = bare[i] & ~bare[j] & (d[j] > eps)
-        kk = k_node[i]
-        spill = h[j] - kk * L > h0[i] + eps
-        rest = (absorbed[i] > eps_a) & (h[j] + kk * L > h0[i] + eps)
-        cover[i[cand & (spill | rest)]] = True
+        cover[i[cand & (h[j] - c * k_node[i] * L > h0[i] + eps)]] = True
     new &= ~(cover & ~frozen)
     # a node that is not bare but lies below its support
     sink = ss.eligible & ~bare & (d < -eps)

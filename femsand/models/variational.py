@@ -74,6 +74,9 @@ def auto_solver(nnodes: int) -> str:
 
 
 _WARNED_NO_CHOLMOD = False
+import os
+
+_DEBUG = bool(os.environ.get("FS_DEBUG"))
 
 
 @dataclass(kw_only=True)
@@ -228,6 +231,13 @@ class VariationalModel(EngineModel):
 
     #: Largest number of passes of the bare-set fixed point in one step.
     max_cover_passes = 25
+    #: A bare node is covered when a neighbour with sand stands higher than
+    #: ``cover_slack * k * L`` above its support (see :mod:`femsand.models.steep`).
+    cover_slack = 0.0
+    #: The fixed point stops when the sand absorbed by the bare nodes differs from the
+    #: sand routed from them by at most this share of the step's volumes; the difference
+    #: stays in transit to the next step (``stored_volume``), so the balance is exact.
+    transit_tol = 1e-6
 
     def check_configuration(self, cfg: Configuration, when: str = "") -> None:
         """Every configuration is admissible: a support steeper than its ``k`` takes
@@ -279,6 +289,7 @@ class VariationalModel(EngineModel):
                 old = np.ones(n, dtype=bool)
             self._bare = old & self.steep.eligible
             self._absorbed = np.zeros(n)
+            self._transit = np.zeros(n)
 
     def load(self, t0: float, t1: float | None = None) -> np.ndarray:
         """Nodal source load ``F_i = int w phi_i``: at ``t0``, or its mean over
@@ -391,14 +402,15 @@ class VariationalModel(EngineModel):
         # first guess of the absorbed volume: the source and the sand on bare nodes,
         # plus what the slopes pushed into them in the previous step
         direct = dt * F + M @ (h - np.where(bare, self.h0, h))
-        absorbed = np.where(bare, direct + self._absorbed, 0.0)
+        carry = self._transit  # sand still running down bare faces from the last step
+        absorbed = np.where(bare, direct + self._absorbed + carry, 0.0)
         warm = dict(warm or {})
         seen = {bare.tobytes()}
         iters = solves = 0
         vol_scale = float(dt * np.abs(F).sum())
         for npass in range(1, self.max_cover_passes + 1):
-            delivered, carried = ss.route(bare, absorbed)
-            load = np.where(bare, 0.0, dt * F) + delivered  # volumes of the step
+            delivered, carried, through = ss.route(bare, absorbed)
+            load = np.where(bare, 0.0, dt * F + carry) + delivered  # volumes of the step
             problem, f, held, tris, MfD, covered = self._kind_problem(bare)
             b = M[f] @ h + load[f] - MfD @ self.h0[held]
             problem = dataclasses.replace(problem, b=b)
@@ -422,13 +434,17 @@ class VariationalModel(EngineModel):
             )
             got = np.where(bare, -reaction, 0.0)
             scale = vol_scale + float(np.abs(got).sum()) + float(np.abs(M @ (h_new - h)).sum())
-            mismatch = float(np.abs(got - absorbed).sum())
-            eps_a = 1e-9 * max(scale, 1e-300)
+            transit = np.where(bare, got + carry - absorbed, 0.0)
+            mismatch = float(np.abs(transit).sum())
             new_bare = steep.cover_update(
-                ss, self._k_node, bare, frozen, h_new, self.h0, got, eps, eps_a
+                ss, self._k_node, bare, frozen, h_new, self.h0, eps, self.cover_slack
             )
             same = np.array_equal(new_bare, bare)
-            if same and mismatch <= 1e-10 * max(scale, 1e-300):
+            if _DEBUG:
+                print(
+                    f"  pass {npass} bare {bare.sum()} -> {new_bare.sum()} frozen {frozen.sum()} mismatch {mismatch:.2e} signed {float((got - absorbed).sum()):.2e} maxgot {np.abs(got).max():.2e} scale {scale:.2e} it {sol.iterations} minthick {np.min(h_new - self.h0):.2e}"
+                )
+            if same and mismatch <= self.transit_tol * max(scale, 1e-300):
                 break
             if not same:
                 key = new_bare.tobytes()
@@ -442,11 +458,11 @@ class VariationalModel(EngineModel):
                     )
                     break
                 seen.add(key)
-            bare = new_bare
-            absorbed = np.where(bare, got, 0.0)
+            absorbed = np.where(new_bare, got + carry, 0.0)
             if not same:
                 # the source and the sand of the nodes that just became bare
-                absorbed = np.where(bare & (absorbed == 0.0), direct, absorbed)
+                absorbed = np.where(new_bare & ~bare, direct + carry, absorbed)
+            bare = new_bare
         else:
             warnings.warn(
                 f"the bare set of a steep support did not settle in {self.max_cover_passes} "
@@ -464,7 +480,8 @@ class VariationalModel(EngineModel):
                 iterations=iters,
             )
         self._bare = bare
-        self._absorbed = np.where(bare, got - np.where(bare, direct, 0.0), 0.0)
+        self._absorbed = np.where(bare, got - direct, 0.0)
+        self._transit = transit
         out = np.zeros_like(h)
         d_open = self.fixed
         out[d_open] = -reaction[d_open]
@@ -612,6 +629,7 @@ class VariationalModel(EngineModel):
         if self.steep is not None:
             self._bare = self.steep.eligible.copy()
             self._absorbed = np.zeros(self.space.nnodes)
+            self._transit = np.zeros(self.space.nnodes)
 
     def initial_state(self) -> dict:
         ntri = self.space.area.size
@@ -652,7 +670,7 @@ class VariationalModel(EngineModel):
         k = self.k if self.steep is None else np.where(self.covered(), self.k, np.inf)
         return {
             "volume": vol,
-            "stored_volume": vol,
+            "stored_volume": vol if self.steep is None else vol + float(self._transit.sum()),
             "max_slope_ratio": diagnostics.max_slope_ratio(S, h, k),
             "min_thickness": float(np.min(h - self.h0)),
         }
@@ -671,6 +689,7 @@ class VariationalModel(EngineModel):
         if self.steep is not None:
             mem["steep_bare"] = self._bare
             mem["steep_absorbed"] = self._absorbed
+            mem["steep_transit"] = self._transit
         return mem
 
     def restore_solver_memory(self, memory: dict) -> None:
@@ -680,9 +699,11 @@ class VariationalModel(EngineModel):
         self._halo = float(memory.pop("region_halo", 1.0))
         bare = memory.pop("steep_bare", None)
         absorbed = memory.pop("steep_absorbed", None)
+        transit = memory.pop("steep_transit", None)
         if self.steep is not None and bare is not None:
             self._bare = bare.astype(bool) & self.steep.eligible
             self._absorbed = np.asarray(absorbed, dtype=float)
+            self._transit = np.asarray(transit, dtype=float)
         self._warm = memory or None
 
     def make_result(self, *, state, **run) -> VariationalResult:
