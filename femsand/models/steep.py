@@ -17,7 +17,8 @@ held, the flux the slope constraints push into it -- is its *absorbed* volume
 :math:`a_i = -r_i`, ``r`` the reaction of its row.  Sand does not stop on a bare node:
 its absorbed volume runs down the support's descending edges (multiple flow
 directions, each lower neighbour getting a share in proportion to the P1 two-point flux
-of :math:`-\nabla h_0` through the dual facet of the edge), through further bare nodes, until it reaches a node that is not bare, which receives it as a source of the
+of :math:`-\nabla h_0` through the dual facet of the edge), through further bare
+nodes, until it reaches a node that is not bare, which receives it as a source of the
 same step (an open-boundary node lets it out).  Holding bare nodes at ``h0`` keeps
 thin layers off bare faces: a projection that only bounds their slope by
 :math:`|\nabla h_0|` can lift a whole face by a constant, which keeps its slope.
@@ -236,27 +237,45 @@ def cover_update(
     frozen: np.ndarray,
     h: np.ndarray,
     h0: np.ndarray,
-    through: np.ndarray,
     eps: float,
-    c: float = 0.0,
 ) -> np.ndarray:
-    """The bare set after a pass (see the module notes): bare nodes a pile reaches
+    r"""The bare set after a pass (see the module notes): bare nodes a pile reaches
     become covered, nodes left below the support become bare (``frozen`` marks the
-    nodes that must stay bare for the rest of the step).
+    nodes that must stay bare for the rest of the step and is updated in place).
 
-    ``k_node`` is the smallest ``k`` of the triangles at each node, ``through`` the
-    volume that ran through each bare node in the pass (:meth:`SteepSupport.route`).
+    A bare node next to a node ``j`` with sand is reached when ``h_j`` is above its
+    support; beyond, the pile's level is carried over bare nodes as
+    :math:`e_i = \max_j (e_j - k L_{ij})` (a surface descending at the critical slope,
+    which under-estimates a pile that rises towards a face), and a bare node with
+    :math:`e_i > h_{0,i}` is reached too.  ``k_node`` is the smallest ``k`` of the
+    triangles at each node.
     """
     new = bare.copy()
     d = h - h0
     a, b = ss.edges
     L = ss.length
-    # a bare node i next to a node j with sand
-    cover = np.zeros_like(bare)
+    sanded = ~bare & (d > eps)
+    level = np.full(h.size, -np.inf)
     for i, j in ((a, b), (b, a)):
-        cand = bare[i] & ~bare[j] & (d[j] > eps)
-        cover[i[cand & (h[j] - c * k_node[i] * L > h0[i] + eps)]] = True
-    new &= ~(cover & ~frozen)
+        near = bare[i] & sanded[j]
+        np.maximum.at(level, i[near], h[j[near]])
+    reached = bare & (level > h0 + eps)
+    # carry the level on over bare nodes, descending at the critical slope
+    for _ in range(h.size):
+        grew = False
+        for i, j in ((a, b), (b, a)):
+            go = bare[i] & reached[j]
+            cand = level[j[go]] - k_node[i[go]] * L[go]
+            better = cand > level[i[go]]
+            if better.any():
+                np.maximum.at(level, i[go][better], cand[better])
+                grew = True
+        now = bare & (level > h0 + eps)
+        if not grew or np.array_equal(now, reached):
+            reached = now
+            break
+        reached = now
+    new &= ~(reached & ~frozen)
     # a node that is not bare but lies below its support
     sink = ss.eligible & ~bare & (d < -eps)
     new |= sink

@@ -74,9 +74,6 @@ def auto_solver(nnodes: int) -> str:
 
 
 _WARNED_NO_CHOLMOD = False
-import os
-
-_DEBUG = bool(os.environ.get("FS_DEBUG"))
 
 
 @dataclass(kw_only=True)
@@ -231,13 +228,10 @@ class VariationalModel(EngineModel):
 
     #: Largest number of passes of the bare-set fixed point in one step.
     max_cover_passes = 25
-    #: A bare node is covered when a neighbour with sand stands higher than
-    #: ``cover_slack * k * L`` above its support (see :mod:`femsand.models.steep`).
-    cover_slack = 0.0
     #: The fixed point stops when the sand absorbed by the bare nodes differs from the
     #: sand routed from them by at most this share of the step's volumes; the difference
     #: stays in transit to the next step (``stored_volume``), so the balance is exact.
-    transit_tol = 1e-6
+    transit_tol = 1e-5
 
     def check_configuration(self, cfg: Configuration, when: str = "") -> None:
         """Every configuration is admissible: a support steeper than its ``k`` takes
@@ -409,7 +403,7 @@ class VariationalModel(EngineModel):
         iters = solves = 0
         vol_scale = float(dt * np.abs(F).sum())
         for npass in range(1, self.max_cover_passes + 1):
-            delivered, carried, through = ss.route(bare, absorbed)
+            delivered, carried, _ = ss.route(bare, absorbed)
             load = np.where(bare, 0.0, dt * F + carry) + delivered  # volumes of the step
             problem, f, held, tris, MfD, covered = self._kind_problem(bare)
             b = M[f] @ h + load[f] - MfD @ self.h0[held]
@@ -436,14 +430,8 @@ class VariationalModel(EngineModel):
             scale = vol_scale + float(np.abs(got).sum()) + float(np.abs(M @ (h_new - h)).sum())
             transit = np.where(bare, got + carry - absorbed, 0.0)
             mismatch = float(np.abs(transit).sum())
-            new_bare = steep.cover_update(
-                ss, self._k_node, bare, frozen, h_new, self.h0, eps, self.cover_slack
-            )
+            new_bare = steep.cover_update(ss, self._k_node, bare, frozen, h_new, self.h0, eps)
             same = np.array_equal(new_bare, bare)
-            if _DEBUG:
-                print(
-                    f"  pass {npass} bare {bare.sum()} -> {new_bare.sum()} frozen {frozen.sum()} mismatch {mismatch:.2e} signed {float((got - absorbed).sum()):.2e} maxgot {np.abs(got).max():.2e} scale {scale:.2e} it {sol.iterations} minthick {np.min(h_new - self.h0):.2e}"
-                )
             if same and mismatch <= self.transit_tol * max(scale, 1e-300):
                 break
             if not same:
