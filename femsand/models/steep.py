@@ -92,7 +92,7 @@ class SteepSupport:
         fraction ``share`` (summing to 1 for every eligible node); ``edge`` the mesh
         edge of each route.
     edge_weight : sparse (T, E)
-        ``|T| / (sum of the areas of the triangles on the edge)`` for the triangles of
+        ``1 / (sum of the areas of the triangles on the edge)`` for the triangles of
         every edge: how a routed edge flux is shared.
     """
 
@@ -214,7 +214,7 @@ def classify(space: P1Space, h0: np.ndarray, k: np.ndarray, open_mask: np.ndarra
         cols.append(np.flatnonzero(ok))
     rows, cols = np.concatenate(rows), np.concatenate(cols)
     tot = np.bincount(cols, weights=area[rows], minlength=edges.shape[1])
-    W = sp.csr_matrix((area[rows] / tot[cols], (rows, cols)), shape=(area.size, edges.shape[1]))
+    W = sp.csr_matrix((1.0 / tot[cols], (rows, cols)), shape=(area.size, edges.shape[1]))
     return SteepSupport(
         steep=steep,
         bound=np.maximum(k, s0 * (1.0 + BOUND_SLACK)),

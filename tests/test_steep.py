@@ -1,0 +1,192 @@
+"""The general model on supports steeper than k (femsand.models.steep): exact
+axisymmetric solutions with observed convergence, conservation, the flux over bare
+faces, the difference from the relaxed convex model, the fixed point's reports."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+import femsand as fs
+from femsand import analytic
+from femsand.mesh.p1 import p1_space
+from femsand.models import steep
+
+S_PIT, S_HILL, R_HILL, K = 2.0, 2.0, 0.4, 1.0
+
+
+def _pit(x, y):
+    return S_PIT * np.hypot(x, y)
+
+
+def _hill(x, y):
+    return S_HILL * np.maximum(R_HILL - np.hypot(x, y), 0.0)
+
+
+def _run(h, support, t_end, dt=0.05, **kw):
+    dom = fs.Domain.disk(1.0, h=h, points=[(0.0, 0.0)])
+    model = fs.VariationalModel(dom, k=K, support=support, source=fs.PointSource((0, 0), 1.0), **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no fixed point may fail to settle here
+        res = model.run(t_end=t_end, dt=dt)
+    return dom, model, res
+
+
+def _check(res, model):
+    # volume conserved, sand never below the support, covered triangles at most k
+    assert res.balance_error.max() < 1e-8
+    assert res.min_thickness.min() > -1e-9
+    assert res.max_slope_ratio.max() <= 1.0 + 1e-6
+    S = model.space
+    covered = model.covered()
+    ratio = fs.diagnostics.slope(S, res.h)[covered] / model.k[covered]
+    assert ratio.max() <= 1.0 + 1e-6
+    # and the support is steeper than k on the bare faces: the check is not empty
+    assert (fs.diagnostics.slope(S, res.h0)[~covered] > 1.5 * K).any()
+
+
+def _l2_rel(dom, res, exact):
+    S = p1_space(dom.mesh)
+    e = fs.diagnostics.error_norms(S, res.thickness, exact)
+    return e["L2"] / np.sqrt(exact @ (S.M @ exact))
+
+
+@pytest.mark.parametrize(
+    "case, support, t_end",
+    [("pit", _pit, 0.5), ("hill", _hill, 0.2)],
+)
+def test_exact_axisymmetric_piles_converge(case, support, t_end):
+    errors = []
+    for h in (0.1, 0.05, 0.03):
+        dom, model, res = _run(h, support, t_end)
+        _check(res, model)
+        x, y = dom.mesh.p
+        if case == "pit":
+            exact = analytic.pit(x, y, t_end, S_PIT, k=K) - res.h0
+        else:
+            exact = analytic.hill(x, y, t_end, S_HILL, R_HILL, k=K) - res.h0
+        errors.append(_l2_rel(dom, res, exact))
+        assert np.abs(res.outflow).max() < 1e-9  # the pile stays inside the disk
+    assert errors[0] > errors[1] > errors[2], errors
+    assert errors[2] < 0.05, errors
+    order = np.log(errors[0] / errors[2]) / np.log(0.1 / 0.03)
+    assert order > 0.6, (errors, order)
+
+
+def test_grains_run_down_a_bare_face_and_its_flux_carries_them():
+    dom, model, res = _run(0.05, _hill, 0.1, dt=0.1)
+    S = model.space
+    r = np.hypot(*dom.mesh.p)
+    H = analytic.hill_height(0.1, S_HILL, R_HILL, k=K)
+    r_star = (S_HILL * R_HILL - H) / (S_HILL - K)
+    # the apex and the face above the pile hold nothing and are bare
+    top = r < r_star - 0.1
+    assert top.sum() > 5
+    assert np.all(res.thickness[top] == 0.0) and res.bare[top].all()
+    # everything the source pours passes the face outward: the ring means of the flux
+    # are Q / (2 pi r) (exact in time on a face that stores nothing)
+    edges = np.array([0.06, 0.1, 0.14])
+    q = fs.diagnostics.ring_mean_radial_flux(S, res.flux, edges)
+    mid = 0.5 * (edges[1:] + edges[:-1])
+    np.testing.assert_allclose(q, 1.0 / (2 * np.pi * mid), rtol=0.05)
+    np.testing.assert_allclose(res.m * K, np.hypot(*res.flux.T))
+
+
+def test_an_untruncated_steep_cone_sheds_everything():
+    dom, model, res = _run(0.05, lambda x, y: 2.0 * (1.0 - np.hypot(x, y)), 0.2)
+    assert np.abs(res.thickness).max() < 1e-12
+    assert res.outflow[-1] == pytest.approx(res.inflow[-1], rel=1e-10)
+    assert res.balance_error.max() < 1e-10
+    S = model.space
+    edges = np.array([0.2, 0.4, 0.6, 0.8])
+    q = fs.diagnostics.ring_mean_radial_flux(S, res.flux, edges)
+    mid = 0.5 * (edges[1:] + edges[:-1])
+    np.testing.assert_allclose(q, 1.0 / (2 * np.pi * mid), rtol=0.02)
+    # the open boundary lets it out at the rate Q
+    assert fs.diagnostics.open_boundary_flux(dom, res.flux) == pytest.approx(1.0, rel=0.02)
+
+
+def test_the_relaxed_convex_model_keeps_sand_on_the_apex():
+    # the convex model with the slope bound max(k, |grad h0|) is what the general model
+    # would be without the bare set: sand stays on the apex of the hill
+    dom, model, res = _run(0.05, _hill, 0.2)
+    S = model.space
+    relaxed_k = np.maximum(K, fs.diagnostics.slope(S, res.h0))
+    relaxed = fs.VariationalModel(
+        dom, k=relaxed_k, support=_hill, source=fs.PointSource((0, 0), 1.0)
+    ).run(t_end=0.2, dt=0.05)
+    assert relaxed.bare.size == dom.nnodes and not relaxed.bare.any()
+    apex = int(np.argmin(np.hypot(*dom.mesh.p)))
+    assert res.thickness[apex] == 0.0
+    assert relaxed.thickness[apex] > 0.1
+    x, y = dom.mesh.p
+    exact = analytic.hill(x, y, 0.2, S_HILL, R_HILL, k=K) - res.h0
+    assert _l2_rel(dom, res, exact) < 0.05
+    assert _l2_rel(dom, relaxed, exact) > 0.3
+    # both conserve volume: the difference is where the sand is
+    assert relaxed.balance_error.max() < 1e-8
+    assert relaxed.volume[-1] == pytest.approx(res.volume[-1], rel=1e-8)
+
+
+def test_clarabel_gives_the_same_general_model():
+    dom, model, res = _run(0.1, _hill, 0.1)
+    _, _, ref = _run(0.1, _hill, 0.1, solver="clarabel")
+    assert np.abs(res.h - ref.h).max() < 1e-4 * res.h.max()
+    assert np.array_equal(res.bare, ref.bare)
+
+
+def test_a_fixed_point_that_does_not_settle_is_reported():
+    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
+    model = fs.VariationalModel(dom, k=K, support=_pit, source=fs.PointSource((0, 0), 1.0))
+    model.max_cover_passes = 1
+    with pytest.warns(RuntimeWarning, match="did not settle in 1 passes"):
+        res = model.run(t_end=0.1, dt=0.05)
+    # the last pass is kept, and what it has not routed yet is in transit: the balance
+    # of the stored volume still holds
+    assert res.balance_error.max() < 1e-8
+
+
+def test_supports_with_nan_or_inf_are_refused():
+    dom = fs.Domain.disk(1.0, h=0.2)
+    for bad in (np.nan, np.inf, lambda x, y: np.where(x > 0, np.inf, 0.0)):
+        with pytest.raises(fs.InputError, match="NaN or infinite"):
+            fs.VariationalModel(dom, support=bad)
+
+
+def test_gentle_supports_take_the_convex_model():
+    dom = fs.Domain.disk(1.0, h=0.2)
+    model = fs.VariationalModel(dom, k=1.0, support=lambda x, y: 0.9 * x)
+    assert model.steep is None
+    assert steep.classify(model.space, model.h0, model.k, model._open_mask) is None
+    model = fs.VariationalModel(dom, k=1.0, support=lambda x, y: 1.1 * x)
+    assert model.steep is not None and model.steep.steep.all()
+
+
+def test_routing_conserves_and_descends():
+    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
+    S = p1_space(dom.mesh)
+    h0 = _hill(*dom.mesh.p)
+    open_mask = np.zeros(dom.nnodes, dtype=bool)
+    open_mask[dom.open_nodes] = True
+    ss = steep.classify(S, h0, np.full(S.area.size, K), open_mask)
+    assert np.all(h0[ss.dst] < h0[ss.src])
+    np.testing.assert_allclose(np.bincount(ss.src, ss.share, dom.nnodes)[ss.eligible], 1.0)
+    a = np.where(ss.eligible, 1.0, 0.0)
+    delivered, carried, through = ss.route(ss.eligible, a)
+    assert delivered.sum() == pytest.approx(a.sum(), rel=1e-12)
+    assert np.all(delivered[ss.eligible] == 0.0) and np.all(through >= a - 1e-12)
+
+
+def test_resumed_steep_run_repeats_the_uninterrupted_one(tmp_path):
+    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
+
+    def model():
+        return fs.VariationalModel(dom, k=K, support=_hill, source=fs.PointSource((0, 0), 1.0))
+
+    full = model().run(t_end=0.2, dt=0.05)
+    ck = tmp_path / "ck.npz"
+    model().run(t_end=0.1, dt=0.05, checkpoint=str(ck))
+    rest = model().run(t_end=0.2, dt=0.05, resume=str(ck))
+    np.testing.assert_allclose(rest.h, full.h, rtol=0, atol=1e-12)
+    assert np.array_equal(rest.bare, full.bare)
+    assert rest.balance_error.max() < 1e-8
