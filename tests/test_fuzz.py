@@ -159,6 +159,46 @@ def test_fuzzed_fields_sources_and_times(k, support, rate, center, t_end, dt):
     _admissible(res)
 
 
+@settings(
+    max_examples=15, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
+@given(
+    slope=st.floats(0.0, 10.0),
+    k=st.floats(0.1, 3.0),
+    bump=st.floats(0.0, 2.0),
+    center=st.tuples(st.floats(0.05, 0.95), st.floats(0.05, 0.95)),
+    rate=st.one_of(st.just(0.0), st.floats(1e-3, 5.0)),
+    open_side=st.sampled_from(["left", "all", "bottom"]),
+)
+def test_fuzzed_steep_supports_are_valid_input(slope, k, bump, center, rate, open_side):
+    # supports steeper than k are no longer bad input: they take the general model,
+    # which must run and keep its invariants (volume, h >= h0, covered slopes <= k)
+    dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.34, open=open_side)
+
+    def support(x, y):
+        return slope * x + bump * np.exp(-20 * ((x - 0.5) ** 2 + (y - 0.5) ** 2))
+
+    model = fs.VariationalModel(dom, k=k, support=support, source=fs.PointSource(center, rate))
+    try:
+        res = model.run(t_end=0.2, dt=0.1)
+    except fs.ConvergenceError as exc:
+        # only a cover joining open nodes steeper than k apart may admit no surface
+        assert "admits no surface" in str(exc) and open_side != "left"
+        return
+    assert np.isfinite(res.h).all()
+    if rate > 0:
+        assert res.balance_error.max() < 1e-8
+    else:  # nothing flows: the relative balance is undefined, the volume must be nil
+        assert np.abs(res.volume).max() < 1e-9 * max(np.ptp(res.h0), 1.0)
+    # no sand below the support at the nodes of steep triangles (the bare set holds
+    # them at h0 once they dip more than 1e-6 of the relief; elsewhere the convex
+    # model's P1 bounds apply, see _admissible)
+    if model.steep is not None:
+        relief = max(np.ptp(res.h0), res.thickness.max(), 1.0)
+        assert res.thickness[model.steep.eligible].min() > -2e-6 * relief
+    _admissible(res)
+
+
 def test_cases_the_fuzzer_found():
     dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.34)
     # a run of one short step takes that step (below t = 1 it once took none)

@@ -190,3 +190,30 @@ def test_resumed_steep_run_repeats_the_uninterrupted_one(tmp_path):
     np.testing.assert_allclose(rest.h, full.h, rtol=0, atol=1e-12)
     assert np.array_equal(rest.bare, full.bare)
     assert rest.balance_error.max() < 1e-8
+
+
+def test_an_event_that_makes_the_support_steep_takes_the_general_model():
+    # lowering k below the support's slope (0.6) half way: the support becomes steep, the
+    # run goes on with the general model
+    # (open on the low side: a sand cover reaching open nodes steeper than k apart
+    # would admit no surface at all, and the step would raise)
+    dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.1, open="left")
+    model = fs.VariationalModel(dom, k=1.0, support=lambda x, y: 0.6 * x, source=1.0)
+    res = model.run(t_end=1.0, dt=0.25, events=[fs.Event(0.5, k=0.5)])
+    # after the event no sand can rest on the support: whatever the source pours runs
+    # off through the open side
+    assert np.abs(res.thickness).max() < 1e-9
+    assert model.steep is None  # back to the initial configuration after the run
+    assert res.balance_error.max() < 1e-8
+    assert res.max_slope_ratio.max() <= 1.0 + 1e-6
+    assert res.min_thickness.min() > -1e-9
+    assert res.cover_passes[2:].min() >= 1
+
+
+def test_a_cover_that_admits_no_surface_raises():
+    # a covered table open all round on a support steeper than the new k: its open sides
+    # are 0.6 apart in height across a width 1, more than k = 0.5 allows
+    dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.2)
+    model = fs.VariationalModel(dom, k=1.0, support=lambda x, y: 0.6 * x, source=1.0)
+    with pytest.raises(fs.ConvergenceError, match="admits no surface"):
+        model.run(t_end=1.0, dt=0.25, events=[fs.Event(0.5, k=0.5)])

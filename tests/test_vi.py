@@ -150,7 +150,7 @@ def test_alg2_non_convergence_raises_with_residual(coarse_disk):
         (dict(k=-1.0), "k .* must be > 0"),
         (dict(k=np.nan), "NaN"),
         (dict(support=np.nan), "support has .* NaN"),
-        (dict(support=lambda x, y: 2.0 * x), "steeper than k"),
+        (dict(support=lambda x, y: np.where(x > 0, np.inf, 0.0)), "NaN or infinite"),
         (dict(source=fs.PointSource((5.0, 0.0), 1.0)), "outside the domain"),
         (dict(solver="newton"), "unknown solver"),
     ],

@@ -29,7 +29,9 @@ bounded by ``k``.  A triangle with a bare node is bounded by
 :math:`\max(k, |\nabla h_0|_T)`, which its support meets: the contact line of a pile
 on a steep face runs through such triangles (the exact surface has a kink there that
 P1 cannot resolve), and a bound ``k`` would force sand onto the bare node.
-Triangles whose nodes are all held need no constraint.
+So is a triangle with an edge between two held nodes (bare or on the open boundary)
+that is steeper than ``k``: no surface through them could meet ``k``.  Triangles whose
+nodes are all held need no constraint.
 
 The bare set is found by a fixed point in every step, starting from the previous
 step's:

@@ -345,7 +345,8 @@ class VariationalModel(EngineModel):
     def _kind_problem(self, bare: np.ndarray):
         """The projection of a bare set: free nodes, held nodes (open boundary and bare,
         both at ``h0``), the triangles with a free node and their bounds (``k`` on the
-        covered ones, ``max(k, |grad h0|)`` where a node is bare).  The last one is
+        covered ones, ``max(k, |grad h0|)`` where a node is bare or an edge between two
+        held nodes is steeper than ``k``).  The last one is
         kept, so that consecutive steps with the same bare set reuse its factorisation."""
         key = bare.tobytes()
         hit = self._kind_cache.get("key")
@@ -357,7 +358,7 @@ class VariationalModel(EngineModel):
         tris = np.flatnonzero((~held_mask)[mesh.t].any(axis=0))
         nodes = np.unique(mesh.t[:, tris].ravel())
         held = nodes[held_mask[nodes]]
-        has_bare = bare[mesh.t].any(axis=0)
+        has_bare = self._relaxed(bare)
         kk = np.where(has_bare, self.steep.bound, self.k)
         Mf = M[f]
         Gx, Gy = S.Gx[tris], S.Gy[tris]
@@ -376,6 +377,34 @@ class VariationalModel(EngineModel):
         self._kind_cache = {"key": key, "value": value}
         return value
 
+    def _relaxed(self, bare: np.ndarray) -> np.ndarray:
+        """Triangles bounded by ``max(k, |grad h0|)`` instead of ``k``: those with a bare
+        node, and those with an edge between two held nodes (bare or on the open
+        boundary) steeper than ``k``, which no bound ``k`` could meet."""
+        mesh, h0 = self.space.mesh, self.h0
+        p, t = mesh.p, mesh.t
+        held = self._open_mask | bare
+        out = bare[t].any(axis=0)
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            ia, ib = t[a], t[b]
+            rise = np.abs(h0[ia] - h0[ib])
+            run = np.hypot(*(p[:, ia] - p[:, ib]))
+            out |= held[ia] & held[ib] & (rise > self.k * run)
+        return out
+
+    def _squeeze(self, bare: np.ndarray, frozen: np.ndarray) -> np.ndarray:
+        """``bare`` with the eligible nodes all of whose triangles are bounded by
+        ``max(k, |grad h0|)`` made bare too (and ``frozen`` for the step): such a node
+        can hold no sand on a slope (its admissible heights shrink to ``h0`` within the
+        bound's slack, which an interior point cannot resolve), so it passes sand on."""
+        t = self.space.mesh.t
+        relaxed = self._relaxed(bare)
+        some = np.zeros(bare.size, dtype=bool)
+        some[t[:, ~relaxed].ravel()] = True
+        squeezed = self.steep.eligible & ~bare & ~some
+        frozen |= squeezed
+        return bare | squeezed
+
     def _thickness_eps(self, h: np.ndarray) -> float:
         """Thickness below which a node counts as bare: far above the solvers' error
         in ``h`` (about 1e-6 of its range at the default tolerances), far below a
@@ -393,6 +422,7 @@ class VariationalModel(EngineModel):
         bare = self._bare.copy()
         bare &= d <= eps
         frozen = np.zeros(n, dtype=bool)
+        bare = self._squeeze(bare, frozen)
         # first guess of the absorbed volume: the source and the sand on bare nodes,
         # plus what the slopes pushed into them in the previous step
         direct = dt * F + M @ (h - np.where(bare, self.h0, h))
@@ -410,7 +440,25 @@ class VariationalModel(EngineModel):
             problem = dataclasses.replace(problem, b=b)
             if warm.get("x") is None or np.shape(warm["x"]) != (f.size,):
                 warm["x"] = np.maximum(h[f], self.h0[f])
-            sol = self._solve(problem, warm)
+            try:
+                sol = self._solve(problem, warm)
+            except ConvergenceError as exc:
+                # no admissible surface: the nodes without sand that are not bare yet are
+                # the suspects (a cover reaching too far); hold them bare and try again
+                fresh = ss.eligible & ~bare & (d <= eps)
+                if fresh.any():
+                    frozen |= fresh
+                    bare = bare | fresh
+                    absorbed = np.where(fresh, direct + carry, absorbed)
+                    seen.add(bare.tobytes())
+                    warm = {"x": None}
+                    continue
+                raise ConvergenceError(
+                    f"{exc} (pass {npass} of the bare set of the steep support: a sand "
+                    f"cover that joins held nodes steeper than k apart admits no surface)",
+                    residual=exc.residual,
+                    iterations=exc.iterations,
+                ) from exc
             iters += sol.iterations
             solves += sol.linear_solves
             warm = dict(sol.state)
@@ -431,8 +479,12 @@ class VariationalModel(EngineModel):
             transit = np.where(bare, got + carry - absorbed, 0.0)
             mismatch = float(np.abs(transit).sum())
             new_bare = steep.cover_update(ss, self._k_node, bare, frozen, h_new, self.h0, eps)
+            new_bare = self._squeeze(new_bare, frozen)
             same = np.array_equal(new_bare, bare)
-            if same and mismatch <= self.transit_tol * max(scale, 1e-300):
+            # the solvers' own noise in the reactions sets a floor (relative to the
+            # volume under the surface): a step that moves nothing stops at once
+            floor = 1e-10 * float(self._volumes @ np.abs(h_new))
+            if same and mismatch <= self.transit_tol * scale + floor:
                 break
             if not same:
                 key = new_bare.tobytes()
@@ -647,10 +699,11 @@ class VariationalModel(EngineModel):
 
     def covered(self) -> np.ndarray:
         """Triangles whose slope is bounded by ``k`` now: all of them for supports
-        with ``|grad h0| <= k``, those without a bare node otherwise."""
+        with ``|grad h0| <= k``; otherwise those without a bare node (and without a
+        steep edge between held nodes, see :mod:`femsand.models.steep`)."""
         if self.steep is None:
             return np.ones(self.space.area.size, dtype=bool)
-        return ~self._bare[self.space.mesh.t].any(axis=0)
+        return ~self._relaxed(self._bare)
 
     def record(self, state: dict) -> dict:
         h, S = state["h"], self.space
