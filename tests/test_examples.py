@@ -20,6 +20,8 @@ NAMES = [
     "windrow",
     "avalanche",
     "outflow_parts",
+    "hopper",
+    "rock_face",
 ]
 
 
@@ -92,6 +94,20 @@ def _parts(res):
     _below_roof(res, 1.0)
 
 
+def _leans_on_steep_face(res, k):
+    """Sand lies on triangles steeper than k (the pile leans on the steep support) with
+    slope at most k there, and the support stays bare above it."""
+    from femsand.analysis.diagnostics import slope
+
+    S = p1_space(res.domain.mesh)
+    t = res.domain.mesh.t
+    steep = slope(S, res.h0) > 1.5 * k
+    full = (res.thickness[t] > 1e-6).all(axis=0)
+    assert (steep & full).any()
+    assert slope(S, res.h)[steep & full].max() <= k * (1 + 1e-6)
+    assert res.bare.any() and np.all(res.thickness[res.bare] == 0.0)
+
+
 CHECKS = {
     "cone_on_disk": _cone,
     "roof_table": lambda r: _roof(r, 1.0, 1.0),
@@ -103,7 +119,14 @@ CHECKS = {
     ),
     "avalanche": _avalanche,
     "outflow_parts": _parts,
+    "hopper": lambda r: (_leans_on_steep_face(r, 0.7), _cone_volume_kept(r)),
+    "rock_face": lambda r: _leans_on_steep_face(r, 0.8),
 }
+
+
+def _cone_volume_kept(res):
+    # the hopper's rim is far above the pile: nothing leaves
+    assert np.abs(res.outflow).max() < 1e-9 and res.volume[-1] == pytest.approx(res.times[-1])
 
 
 def test_every_example_is_tested():

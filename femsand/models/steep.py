@@ -240,17 +240,22 @@ def cover_update(
     h: np.ndarray,
     h0: np.ndarray,
     eps: float,
+    absorbed: np.ndarray | None = None,
+    eps_a: float = np.inf,
 ) -> np.ndarray:
     r"""The bare set after a pass (see the module notes): bare nodes a pile reaches
     become covered, nodes left below the support become bare (``frozen`` marks the
     nodes that must stay bare for the rest of the step and is updated in place).
 
-    A bare node next to a node ``j`` with sand is reached when ``h_j`` is above its
-    support; beyond, the pile's level is carried over bare nodes as
-    :math:`e_i = \max_j (e_j - k L_{ij})` (a surface descending at the critical slope,
-    which under-estimates a pile that rises towards a face), and a bare node with
-    :math:`e_i > h_{0,i}` is reached too.  ``k_node`` is the smallest ``k`` of the
-    triangles at each node.
+    A bare node next to a node ``j`` with sand that lies lower on the support is
+    reached when ``h_j`` is above its support (a pile climbs a face from below; sand
+    above a bare node runs over it).  Beyond, up the support, the pile's level is
+    carried over bare nodes as :math:`e_i = \max_j (e_j - k L_{ij})` (a surface
+    descending at the critical slope, which under-estimates a pile that rises
+    towards a face), and a bare node with :math:`e_i > h_{0,i}` is reached too.
+    ``k_node`` is the smallest ``k`` of the triangles at each node.  A node without
+    sand next to a bare node whose ``absorbed`` volume is below ``-eps_a`` (the bare
+    node has to feed it) becomes bare too.
     """
     new = bare.copy()
     d = h - h0
@@ -259,14 +264,14 @@ def cover_update(
     sanded = ~bare & (d > eps)
     level = np.full(h.size, -np.inf)
     for i, j in ((a, b), (b, a)):
-        near = bare[i] & sanded[j]
+        near = bare[i] & sanded[j] & (h0[j] <= h0[i])
         np.maximum.at(level, i[near], h[j[near]])
     reached = bare & (level > h0 + eps)
     # carry the level on over bare nodes, descending at the critical slope
     for _ in range(h.size):
         grew = False
         for i, j in ((a, b), (b, a)):
-            go = bare[i] & reached[j]
+            go = bare[i] & reached[j] & (h0[j] <= h0[i])
             cand = level[j[go]] - k_node[i[go]] * L[go]
             better = cand > level[i[go]]
             if better.any():
@@ -278,8 +283,14 @@ def cover_update(
             break
         reached = now
     new &= ~(reached & ~frozen)
-    # a node that is not bare but lies below its support
-    sink = ss.eligible & ~bare & (d < -eps)
+    # a node that is not bare but lies below its support (by 1e-3 eps: far above the
+    # noise of the solvers here, 1e-14), or that a bare node has to
+    # feed (a negative absorbed volume: the neighbour would dig into the support)
+    sink = ss.eligible & ~bare & (d < -1e-3 * eps)
+    if absorbed is not None:
+        feeds = bare & (absorbed < -eps_a)
+        for i, j in ((a, b), (b, a)):
+            sink[j[feeds[i] & ~bare[j] & ss.eligible[j] & (d[j] <= eps)]] = True
     new |= sink
     frozen |= sink
     return new

@@ -229,9 +229,12 @@ class VariationalModel(EngineModel):
     #: Largest number of passes of the bare-set fixed point in one step.
     max_cover_passes = 25
     #: The fixed point stops when the sand absorbed by the bare nodes differs from the
-    #: sand routed from them by at most this share of the step's volumes; the difference
-    #: stays in transit to the next step (``stored_volume``), so the balance is exact.
-    transit_tol = 1e-5
+    #: sand routed from them by at most this share of the step's volumes (L1 over the
+    #: bare nodes); the difference stays in transit to the next step (counted in
+    #: ``stored_volume``), so the balance is exact.  How the reaction splits among bare
+    #: nodes that share triangles is not unique (nor is the multiplier), so this
+    #: cannot be much tighter than the solver's accuracy in the multiplier.
+    transit_tol = 1e-3
 
     def check_configuration(self, cfg: Configuration, when: str = "") -> None:
         """Every configuration is admissible: a support steeper than its ``k`` takes
@@ -478,7 +481,9 @@ class VariationalModel(EngineModel):
             scale = vol_scale + float(np.abs(got).sum()) + float(np.abs(M @ (h_new - h)).sum())
             transit = np.where(bare, got + carry - absorbed, 0.0)
             mismatch = float(np.abs(transit).sum())
-            new_bare = steep.cover_update(ss, self._k_node, bare, frozen, h_new, self.h0, eps)
+            new_bare = steep.cover_update(
+                ss, self._k_node, bare, frozen, h_new, self.h0, eps, got, 1e-6 * scale
+            )
             new_bare = self._squeeze(new_bare, frozen)
             same = np.array_equal(new_bare, bare)
             # the solvers' own noise in the reactions sets a floor (relative to the
@@ -498,7 +503,9 @@ class VariationalModel(EngineModel):
                     )
                     break
                 seen.add(key)
-            absorbed = np.where(new_bare, got + carry, 0.0)
+            # only sand runs down: a bare node the slopes draw sand from (a negative
+            # absorbed volume, within the non-uniqueness of the reactions) routes none
+            absorbed = np.where(new_bare, np.maximum(got + carry, 0.0), 0.0)
             if not same:
                 # the source and the sand of the nodes that just became bare
                 absorbed = np.where(new_bare & ~bare, direct + carry, absorbed)
