@@ -435,6 +435,7 @@ class VariationalModel(EngineModel):
         seen = {bare.tobytes()}
         iters = solves = 0
         vol_scale = float(dt * np.abs(F).sum())
+        sol, mismatch, scale = None, np.inf, np.inf
         for npass in range(1, self.max_cover_passes + 1):
             delivered, carried, _ = ss.route(bare, absorbed)
             load = np.where(bare, 0.0, dt * F + carry) + delivered  # volumes of the step
@@ -465,6 +466,7 @@ class VariationalModel(EngineModel):
             iters += sol.iterations
             solves += sol.linear_solves
             warm = dict(sol.state)
+            solved = bare  # the bare set of this pass's surface
             h_new = self.h0.copy()
             h_new[f] = sol.x
             lam = np.zeros((S.area.size, 2))
@@ -511,6 +513,12 @@ class VariationalModel(EngineModel):
                 absorbed = np.where(new_bare & ~bare, direct + carry, absorbed)
             bare = new_bare
         else:
+            if sol is None:
+                raise ConvergenceError(
+                    f"no pass of the bare set of the steep support found an admissible "
+                    f"surface in {self.max_cover_passes} passes",
+                    iterations=iters,
+                )
             warnings.warn(
                 f"the bare set of a steep support did not settle in {self.max_cover_passes} "
                 f"passes (absorbed-volume mismatch {mismatch:.2e} of {scale:.2e}); the "
@@ -526,6 +534,7 @@ class VariationalModel(EngineModel):
                 residual=float(ratio - 1.0),
                 iterations=iters,
             )
+        bare = solved
         self._bare = bare
         self._absorbed = np.where(bare, got - direct, 0.0)
         self._transit = transit
