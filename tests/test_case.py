@@ -33,12 +33,6 @@ def test_shipped_case_runs_from_the_cli(case, tmp_path, capsys):
     assert np.all(np.diff(hist["outflow"]) >= -1e-12)
     last = meshio.read(entries[-1][1])
     slope, k = last.cell_data["slope"][0], last.cell_data["k"][0]
-    if "bare" in last.point_data:
-        # a support steeper than k: the bound holds on the covered triangles (no bare
-        # node), and there are some
-        cov = ~(last.point_data["bare"][last.cells_dict["triangle"]] > 0).any(axis=1)
-        assert cov.any() and (~cov).any()
-        slope, k = slope[cov], k[cov]
     assert np.all(slope <= k * (1.01 if c.model.get("type") == "bcre" else 1 + 1e-6))
     assert last.point_data["thickness"].min() >= -1e-9
 
