@@ -237,6 +237,7 @@ class Domain:
         center: tuple[float, float] = (0.0, 0.0),
         open: BoundarySpec = None,
         wall: BoundarySpec = None,
+        points=(),
     ) -> Domain:
         """Unstructured mesh of a disk (generated with gmsh), whole boundary open unless
         ``open`` or ``wall`` says otherwise.
@@ -252,6 +253,10 @@ class Domain:
         center : (float, float)
             Centre of the disk.
         open, wall : see :class:`Domain`
+        points : sequence of (float, float)
+            Points strictly inside the disk that become mesh nodes: the apex of a
+            conical support, say, whose P1 interpolant is otherwise cut off inside a
+            triangle.
 
         Returns
         -------
@@ -260,7 +265,8 @@ class Domain:
         Raises
         ------
         InputError
-            For a radius or mesh size that is not positive and finite.
+            For a radius or mesh size that is not positive and finite, or a point
+            not strictly inside the disk.
 
         Examples
         --------
@@ -281,9 +287,13 @@ class Domain:
         """
         _check_size(radius, "radius")
         _check_size(h, "h")
+        pts = np.asarray(points, dtype=float).reshape(-1, 2) if len(points) else np.zeros((0, 2))
+        c = np.asarray(center, dtype=float)
+        if not (np.isfinite(pts).all() and (np.hypot(*(pts - c).T) < radius).all()):
+            raise InputError(f"points must lie strictly inside the disk, got {points!r}")
         from femsand.mesh.shapes import disk_mesh
 
-        return cls(disk_mesh(radius, h, center), open=open, wall=wall)
+        return cls(disk_mesh(radius, h, center, [tuple(q) for q in pts]), open=open, wall=wall)
 
     @classmethod
     def rectangle(
