@@ -72,4 +72,6 @@ femsand_gallery_examples = [
     "windrow",
     "avalanche",
     "outflow_parts",
+    "hopper",
+    "rock_face",
 ]
