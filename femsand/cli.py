@@ -10,6 +10,8 @@ import time
 import warnings
 from pathlib import Path
 
+__all__ = ["main", "bundled_mesh"]
+
 
 def bundled_mesh(name: str) -> Path:
     """Path of a mesh shipped with femsand (``disk``, ``table``, ``bin``, ``lshape``,

@@ -21,8 +21,6 @@ PENDING = {
     # exported names
     "BCREModel",
     # modules
-    "femsand.cli",
-    "femsand.io.case",
 }
 
 OPTIONS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE

@@ -47,6 +47,8 @@ from typing import Any
 from femsand.errors import InputError
 from femsand.models.variational import SOLVERS
 
+__all__ = ["Case", "CaseError", "load_case", "validate", "sweep_table"]
+
 _NUM = (int, float)
 
 
