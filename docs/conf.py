@@ -63,15 +63,10 @@ if os.environ.get("FEMSAND_DOCS_MATH") == "imgmath":
     imgmath_font_size = 14
     imgmath_latex_preamble = "\\usepackage{amsmath}"
 
-# the examples shown in the gallery, run at small size while the docs are built
-femsand_gallery_examples = [
-    "cone_on_disk",
-    "roof_table",
-    "bin_walls",
-    "lshape_table",
-    "windrow",
-    "avalanche",
-    "outflow_parts",
-    "hopper",
-    "rock_face",
+# the gallery: every example, run at small size while the docs are built (the sweep
+# example starts a cluster of worker processes and is left to its own page in README)
+GALLERY_SKIP = {"sweep_bin"}
+_examples = sorted(p.stem for p in (DOCS.parent / "examples").glob("*.py"))
+femsand_gallery_examples = ["cone_on_disk"] + [
+    e for e in _examples if e != "cone_on_disk" and e not in GALLERY_SKIP
 ]

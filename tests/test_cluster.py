@@ -13,31 +13,13 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 import femsand as fs
-from femsand.cli import bundled_mesh, main
+from femsand.cli import main
 from femsand.io.case import load_case, validate
 from femsand.io.checkpoint import load_checkpoint
 from femsand.run.cluster import local_cluster
 from femsand.run.sweep import plan_sweep
 from femsand.run.sweep_task import RunTask, execute
 
-CASE = """
-[mesh]
-file = "{mesh}"
-open = "open"
-wall = "wall"
-[model]
-k = 0.8
-[[sources]]
-type = "disk"
-center = [0.6, 0.4]
-radius = 0.1
-rate = 1.0
-[time]
-t_end = 1.0
-dt = 0.25
-[output]
-name = "bin"
-"""
 METRICS = ["volume", "inflow", "outflow", "outflow:open", "max_height", "max_slope_ratio"]
 
 
@@ -47,13 +29,6 @@ def client():
     yield client
     client.close()
     cluster.close()
-
-
-@pytest.fixture
-def case(tmp_path):
-    p = tmp_path / "bin.toml"
-    p.write_text(CASE.format(mesh=bundled_mesh("bin").as_posix()))
-    return p
 
 
 def _one_by_one(case, params):

@@ -239,6 +239,21 @@ class _Metered:
         return iter(self._f)
 
 
+def _run_on(disk, folder: Path, every: int = 2):
+    """A full run with output and checkpoints into ``folder``, every file opened through
+    the fault-injecting ``disk``."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(builtins, "open", disk.open)
+        mp.setattr(io, "open", disk.open)
+        return _model().run(
+            T_END,
+            DT,
+            output=str(folder / "run"),
+            checkpoint=str(folder / "run.npz"),
+            checkpoint_every=every,
+        )
+
+
 class FailingFile(FaultyDisk):
     """The ``n``-th file below ``root`` whose name ends with ``suffix`` that is opened for
     writing fails in the middle of its content, with ENOSPC; other files are written."""
@@ -257,21 +272,11 @@ class FailingFile(FaultyDisk):
 
 
 @pytest.mark.parametrize("suffix", [".vtu.tmp", ".pvd.tmp", ".csv.tmp", ".npz.tmp"])
-def test_each_kind_of_output_file_failing(tmp_path, monkeypatch, reference, suffix):
+def test_each_kind_of_output_file_failing(tmp_path, reference, suffix):
     """Whichever file the disk fills in (a frame, the collection, the history, the
     checkpoint), what was kept is complete and the run resumes from the checkpoint."""
-    disk = FailingFile(tmp_path, suffix, 4)
-    monkeypatch.setattr(builtins, "open", disk.open)
-    monkeypatch.setattr(io, "open", disk.open)
     with pytest.raises(fs.OutputError, match="No space left on device") as info:
-        _model().run(
-            T_END,
-            DT,
-            output=str(tmp_path / "run"),
-            checkpoint=str(tmp_path / "run.npz"),
-            checkpoint_every=1,
-        )
-    monkeypatch.undo()
+        _run_on(FailingFile(tmp_path, suffix, 4), tmp_path, every=1)
     assert info.value.path.endswith(suffix[:-4])
     assert "holds step" in str(info.value)
     _assert_kept(tmp_path, "run", reference)
@@ -281,16 +286,7 @@ def test_each_kind_of_output_file_failing(tmp_path, monkeypatch, reference, suff
 def _output_bytes(tmp_path) -> int:
     """Bytes a complete run with output and checkpoints writes (temporary files too)."""
     disk = FaultyDisk(tmp_path, budget=10**12)
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(builtins, "open", disk.open)
-        mp.setattr(io, "open", disk.open)
-        _model().run(
-            T_END,
-            DT,
-            output=str(tmp_path / "run"),
-            checkpoint=str(tmp_path / "run.npz"),
-            checkpoint_every=2,
-        )
+    _run_on(disk, tmp_path)
     return disk.used
 
 
@@ -301,24 +297,12 @@ def full_run_bytes(tmp_path_factory):
 
 @pytest.mark.parametrize("fraction", [0.05, 0.3, 0.55, 0.8])
 @pytest.mark.parametrize("error", [errno.ENOSPC, errno.EROFS])
-def test_disk_full_or_read_only_during_output(
-    tmp_path, monkeypatch, reference, full_run_bytes, fraction, error
-):
+def test_disk_full_or_read_only_during_output(tmp_path, reference, full_run_bytes, fraction, error):
     """The disk fills (or turns read-only) part-way: the run stops with an OutputError
     that names the file and says what was kept; every kept file is complete, and the
     checkpoint resumes to the uninterrupted answer once there is room again."""
-    disk = FaultyDisk(tmp_path, int(fraction * full_run_bytes), error)
-    monkeypatch.setattr(builtins, "open", disk.open)
-    monkeypatch.setattr(io, "open", disk.open)
     with pytest.raises(fs.OutputError) as info:
-        _model().run(
-            T_END,
-            DT,
-            output=str(tmp_path / "run"),
-            checkpoint=str(tmp_path / "run.npz"),
-            checkpoint_every=2,
-        )
-    monkeypatch.undo()
+        _run_on(FaultyDisk(tmp_path, int(fraction * full_run_bytes), error), tmp_path)
     msg = str(info.value)
     assert os.strerror(error) in msg and "Kept:" in msg
     resumable = (tmp_path / "run.npz").exists()

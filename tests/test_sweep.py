@@ -6,34 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from femsand.cli import bundled_mesh, main
+from femsand.cli import main
 from femsand.io.case import CaseError, load_case
 from femsand.run.sweep import SweepError, parse_vary, plan_sweep
 from femsand.run.sweep_table import SweepTable
-
-CASE = """
-[mesh]
-file = "{mesh}"
-open = "open"
-wall = "wall"
-[model]
-k = 0.8
-[[sources]]
-type = "disk"
-center = [0.6, 0.4]
-radius = 0.1
-rate = 1.0
-[time]
-t_end = 1.0
-dt = 0.25
-"""
-
-
-@pytest.fixture
-def case(tmp_path):
-    p = tmp_path / "bin.toml"
-    p.write_text(CASE.format(mesh=bundled_mesh("bin").as_posix()))
-    return p
 
 
 def test_parse_vary_reads_toml_values_and_bare_words():
