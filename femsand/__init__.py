@@ -20,7 +20,14 @@ Typical use::
 
 from femsand.analysis import analytic, diagnostics
 from femsand.analysis.refinement import RefinementTable, refinement_study
-from femsand.errors import BoundaryError, ConvergenceError, FemsandError, InputError, MeshError
+from femsand.errors import (
+    BoundaryError,
+    ConvergenceError,
+    FemsandError,
+    InputError,
+    MeshError,
+    SolverFallbackWarning,
+)
 from femsand.inputs.sources import (
     DiskSource,
     FunctionSource,
@@ -63,6 +70,7 @@ __all__ = [
     "MeshError",
     "BoundaryError",
     "ConvergenceError",
+    "SolverFallbackWarning",
     "plot_surface",
     "plot_profile",
     "plot_history",

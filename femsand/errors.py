@@ -38,3 +38,8 @@ class ConvergenceError(FemsandError, RuntimeError):
         super().__init__(message)
         self.residual = residual
         self.iterations = iterations
+
+
+class SolverFallbackWarning(RuntimeWarning):
+    """An iterative linear solve missed its tolerance (the message gives the residual
+    reached) and femsand solved the system with a direct factorisation instead."""

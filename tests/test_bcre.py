@@ -7,6 +7,7 @@ source at the origin is exactly the full axisymmetric problem at a quarter of th
 
 import importlib.util
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ import pytest
 
 import femsand as fs
 from femsand.analysis.profiles import radial_l2_error, radial_profile, tail_length
-from femsand.errors import ConvergenceError, InputError
+from femsand.errors import ConvergenceError, InputError, SolverFallbackWarning
 from femsand.mesh.shapes import quarter_disk
 from femsand.models.bcre import BCREModel
 
@@ -163,6 +164,66 @@ def test_quasistationary_model_is_the_small_lambda_limit():
 
 
 # ---------------------------------------------------------------------------- numerics
+# ---------------------------------------------------------------------------- linear solvers
+def _small_growth(linear_solver, **kw):
+    dom = quarter_disk(1.0, 0.08, h_center=0.025, r_center=0.06)
+    model = BCREModel(
+        dom,
+        nu=0.05,
+        lam=0.005,
+        source=fs.DiskSource((0, 0), 0.05, 1.0),
+        linear_solver=linear_solver,
+        **kw,
+    )
+    return model, model.run(t_end=0.3, dt=0.02)
+
+
+@pytest.fixture(scope="module")
+def direct_growth():
+    return _small_growth("direct")
+
+
+@pytest.mark.parametrize("solver", ["amg", "ilu"])
+def test_krylov_solvers_match_the_direct_solver_to_the_newton_tolerance(direct_growth, solver):
+    ref_model, ref = direct_growth
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SolverFallbackWarning)  # no fallback may hide here
+        model, res = _small_growth(solver)
+    assert model.linear_method == solver and ref_model.linear_method == "direct"
+    assert model.profile["krylov_iterations"] > res.total_linear_solves
+    assert model.profile["factorizations"] == 0 and model.profile["fallbacks"] == 0
+    np.testing.assert_array_equal(res.times, ref.times)
+    tol = 10 * ref_model.newton_tol  # Newton stops at newton_tol of max|h - h0|, max m
+    assert np.abs(res.h - ref.h).max() <= tol * np.abs(ref.h - ref.h0).max()
+    assert np.abs(res.m - ref.m).max() <= tol * np.abs(ref.m).max()
+    np.testing.assert_allclose(res.volume, ref.volume, rtol=tol, atol=0)
+    np.testing.assert_allclose(res.rolling_volume, ref.rolling_volume, rtol=tol, atol=1e-15)
+    assert res.balance_error.max() < 1e-8  # the volume balance holds with inexact solves
+    assert ref.volume[-1] > 0.05  # a real pile: 0.3 / 4 delivered
+
+
+def test_direct_profile_counts_every_factorisation(direct_growth):
+    model, res = direct_growth
+    p = model.profile
+    assert p["factorizations"] == res.total_factorizations > 0
+    parts = p["assembly"] + p["factor"] + p["solve"] + p["estimate"]
+    assert 0 < parts <= p["total"] <= res.seconds
+    assert p["precond"] == 0.0 and p["krylov_iterations"] == 0
+
+
+def test_a_failing_krylov_solve_warns_and_falls_back_to_superlu(direct_growth):
+    _, ref = direct_growth
+    with pytest.warns(SolverFallbackWarning, match="relative residual .* solving with SuperLU"):
+        model, res = _small_growth("ilu", krylov_maxiter=1, krylov_rtol=1e-14)
+    assert model.profile["fallbacks"] > 0 and model.profile["factorizations"] > 0
+    # the fallback solves exactly: the run is the direct one
+    assert np.abs(res.h - ref.h).max() <= 1e-8 * np.abs(ref.h - ref.h0).max()
+
+
+def test_auto_uses_the_direct_solver_on_small_meshes(coarse_disk):
+    assert BCREModel(coarse_disk, source=1.0).linear_method == "direct"
+
+
 def test_jacobian_matches_finite_differences():
     dom = quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)
     model = BCREModel(
@@ -244,6 +305,10 @@ def test_vtk_series_has_the_fields(tmp_path):
         (dict(support=np.nan), "support has .* NaN"),
         (dict(support=lambda x, y: 2.0 * x), "steeper than k"),
         (dict(source=fs.PointSource((5.0, 0.0), 1.0)), "outside the domain"),
+        (dict(linear_solver="gmres"), "linear_solver must be one of 'auto', 'direct'"),
+        (dict(linear_solver=None), "linear_solver must be one of"),
+        (dict(krylov_rtol=0.0), "krylov_rtol must be > 0"),
+        (dict(krylov_maxiter=0), "krylov_maxiter must be a positive integer"),
     ],
 )
 def test_bad_parameters_raise_clear_errors(coarse_disk, kwargs, match):

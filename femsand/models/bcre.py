@@ -86,11 +86,10 @@ its vertices (``s > 0``: raising ``h_i`` steepens ``T``, i.e. ``i`` is uphill).
 from __future__ import annotations
 
 import math
-import warnings
+import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse.linalg as spla
 
 from femsand.analysis import diagnostics
 from femsand.errors import InputError
@@ -102,6 +101,7 @@ from femsand.models.bcre_discretisation import BCREDiscretisation
 from femsand.run.engine import EngineModel, StepOutcome
 from femsand.run.events import Configuration
 from femsand.run.results import RunResult
+from femsand.solvers.krylov import NewtonSolver, choose_linear_solver
 
 __all__ = ["BCREModel", "BCREResult"]
 
@@ -170,12 +170,38 @@ class BCREModel(EngineModel):
         change nothing; ``1`` adds more (more diffusive, measured 20 % larger errors).
     reg : float
         Relative smoothing of :math:`|s_i|` in the streamline-diffusion parameter.
+    linear_solver : {"auto", "direct", "amg", "ilu"}
+        How the Newton systems are solved (:class:`~femsand.solvers.krylov.NewtonSolver`):
+        ``"direct"`` factorises the Newton matrix with SuperLU; ``"amg"`` runs GMRES
+        preconditioned by a pyamg AIR hierarchy, ``"ilu"`` GMRES preconditioned by an
+        incomplete LU, both reusing the preconditioner across Newton matrices while the
+        GMRES iteration count stays low, both checking the residual they reach and
+        falling back to SuperLU with a :class:`~femsand.errors.SolverFallbackWarning`
+        when they miss it.  ``"auto"`` takes ``"direct"`` below
+        :data:`~femsand.solvers.krylov.AUTO_KRYLOV_UNKNOWNS` unknowns (``2 N``) and
+        ``"ilu"`` from there on (the measured crossover).
+    krylov_rtol : float
+        Relative residual of the (row-scaled) Newton system every Krylov solve reaches.
+    krylov_maxiter : int
+        GMRES iterations per solve before the fallback to SuperLU.
 
     Raises
     ------
     InputError
         For ``nu <= 0``, ``lam < 0``, ``eps_h < 0``, ``eps_m < 0``, ``k <= 0``, NaN or
-        infinite values, a support steeper than ``k`` or an invalid source.
+        infinite values, a support steeper than ``k``, an invalid source or an unknown
+        ``linear_solver``.
+
+    Attributes
+    ----------
+    linear_method : str
+        The linear solver in use (``"auto"`` resolved).
+    profile : dict
+        Wall time of the last run by part: ``assembly`` (residuals, Jacobians),
+        ``factor`` (SuperLU factorisations), ``precond`` (AMG / ILU builds), ``solve``
+        (linear solves of the Newton iteration), ``estimate`` (the error estimate of
+        the step control, including its linear solve), ``total`` (all of the steps),
+        and the solver counters (``krylov_iterations``, ``fallbacks``, ...).
     """
 
     def __init__(
@@ -197,6 +223,9 @@ class BCREModel(EngineModel):
         max_newton: int = 15,
         streamline_diffusion: float = 0.5,
         reg: float = 1e-2,
+        linear_solver: str = "auto",
+        krylov_rtol: float = 1e-8,
+        krylov_maxiter: int = 300,
     ):
         if not isinstance(domain, Domain):
             raise InputError(f"domain must be a femsand.Domain, got {type(domain).__name__}")
@@ -214,6 +243,12 @@ class BCREModel(EngineModel):
         if int(max_newton) != max_newton or max_newton < 1:
             raise InputError(f"max_newton must be a positive integer, got {max_newton!r}")
         self.max_newton = int(max_newton)
+        choose_linear_solver(linear_solver, 0)  # validates
+        self.linear_solver = linear_solver
+        self.krylov_rtol = real_parameter(krylov_rtol, "krylov_rtol", positive=True)
+        if int(krylov_maxiter) != krylov_maxiter or krylov_maxiter < 1:
+            raise InputError(f"krylov_maxiter must be a positive integer, got {krylov_maxiter!r}")
+        self.krylov_maxiter = int(krylov_maxiter)
         if not isinstance(k, bool) and isinstance(k, (int, float, np.integer, np.floating)):
             real_parameter(k, "k (tangent of the angle of repose)", positive=True)
         self.space: P1Space = p1_space(domain.mesh)
@@ -224,7 +259,11 @@ class BCREModel(EngineModel):
         #: Starting from a linear extrapolation of the last step instead of the old
         #: state made Newton diverge more often at the moving pile front.
         self.reuse, self.theta_max = True, 0.3
+        #: Drop the exact zeros of the Newton matrix (the pattern covers the whole mesh,
+        #: the values vanish wherever m = 0 on a flat surface) before solving with it.
+        self.prune = True
         self.disc = None
+        self._reset_profile()
         self.initial_configuration = Configuration(domain, k, as_source(source))
         self.configure(self.initial_configuration)
 
@@ -264,8 +303,59 @@ class BCREModel(EngineModel):
                 self.reg,
             )
             self._boundary_tags = cfg.domain.boundary_tags()
-            self._lu, self._lu_dt, self._lu_at = None, 1.0, None
+            self._new_solver()
         self._load_cache: np.ndarray | None = None
+
+    def _new_solver(self) -> None:
+        """A fresh linear solver (no reused matrix)."""
+        method = choose_linear_solver(self.linear_solver, 2 * self.disc.N)
+        self.linear_method = method
+        self._flush_counters()
+        self._solver = NewtonSolver(
+            method, rtol=self.krylov_rtol, maxiter=self.krylov_maxiter, prune=self.prune
+        )
+        self._lu, self._lu_dt, self._lu_at = None, 1.0, None
+
+    _COUNTERS = ("factorizations", "preconditioners", "krylov_iterations", "fallbacks")
+
+    def _reset_profile(self) -> None:
+        self.profile = dict.fromkeys(
+            ("assembly", "factor", "precond", "solve", "estimate", "total"), 0.0
+        )
+        self.profile.update(dict.fromkeys(self._COUNTERS, 0))
+
+    def _flush_counters(self) -> None:
+        """Add the counters of the current linear solver to ``profile`` and zero them."""
+        solver = getattr(self, "_solver", None)
+        if solver is not None:
+            for key in self._COUNTERS:
+                self.profile[key] += solver.stats[key]
+                solver.stats[key] = 0
+
+    def _set_matrix(self, J) -> bool:
+        """Give the Newton matrix ``J`` to the linear solver; False if it is singular."""
+        st = self._solver.stats
+        f0, p0 = st["factor_seconds"], st["precond_seconds"]
+        try:
+            self._solver.set_matrix(J)
+        except RuntimeError:
+            return False
+        finally:
+            self.profile["factor"] += st["factor_seconds"] - f0
+            self.profile["precond"] += st["precond_seconds"] - p0
+        return True
+
+    def _solve(self, b: np.ndarray, part: str = "solve") -> np.ndarray:
+        """Solve with the current Newton matrix; its time goes to ``profile[part]``
+        (a fallback factorisation to ``profile["factor"]``)."""
+        st = self._solver.stats
+        f0, s0 = st["factor_seconds"], st["solve_seconds"]
+        try:
+            return self._solver.solve(b)
+        finally:
+            df = st["factor_seconds"] - f0  # a fallback factorisation
+            self.profile["factor"] += df
+            self.profile[part] += st["solve_seconds"] - s0 - df
 
     def load(self, t: float) -> np.ndarray:
         """Nodal source load ``F_i = int w(., t) phi_i`` (cached for steady sources)."""
@@ -281,7 +371,8 @@ class BCREModel(EngineModel):
     ) -> StepOutcome:
         r"""One backward-Euler step from ``(h, m)`` at ``t`` to ``t + dt`` by Newton's method.
 
-        The Newton matrix (the exact Jacobian, assembled and LU-factorised) is reused
+        The Newton matrix (the exact Jacobian, assembled and handed to the linear solver:
+        LU-factorised, or preconditioned for GMRES) is reused
         from earlier iterations and steps while the iteration contracts fast (rate
         :math:`\theta < 0.3`) and the step size is within 25 % of the one it was built
         with (a simplified Newton iteration); otherwise it is rebuilt at the current
@@ -290,40 +381,49 @@ class BCREModel(EngineModel):
         normalised local error estimate.  A Newton failure is reported as
         ``converged = False``, not raised.
         """
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            return self._newton(h, m, t, dt, estimate)
+        tic = time.perf_counter()
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                return self._newton(h, m, t, dt, estimate)
+        finally:
+            self.profile["total"] += time.perf_counter() - tic
 
     def _newton(self, h, m, t, dt, estimate) -> StepOutcome:
         D = self.disc
         N = D.N
+        prof = self.profile
+        clock = time.perf_counter
         F = self.load(t + dt)
         x = np.concatenate((h, m))
-        lu = (
-            self._lu
-            if (self.reuse and self._lu is not None and abs(dt / self._lu_dt - 1.0) <= 0.25)
-            else None
-        )
+        # ``lu``: the reused Newton matrix is in the linear solver (the name is historic)
+        lu = self.reuse and self._lu is not None and abs(dt / self._lu_dt - 1.0) <= 0.25
         fresh = False
-        ev = D.evaluate(x[:N], x[N:], jacobian=lu is None)
+        tic = clock()
+        ev = D.evaluate(x[:N], x[N:], jacobian=not lu)
         R, Rh_raw = D.residual(x[:N], x[N:], h, m, dt, F, ev)
+        prof["assembly"] += clock() - tic
         out = StepOutcome(state={"h": h, "m": m}, converged=False, residual=float(np.abs(R).max()))
         eta_prev = None
         for _ in range(self.max_newton):
-            if lu is None:
+            if not lu:
+                tic = clock()
                 if "L" not in ev:
                     ev = D.evaluate(x[:N], x[N:], jacobian=True)
-                try:
-                    with warnings.catch_warnings():
-                        warnings.simplefilter("error", spla.MatrixRankWarning)
-                        lu = spla.splu(D.jacobian(dt, ev).tocsc(), permc_spec="COLAMD")
-                except (RuntimeError, spla.MatrixRankWarning):
+                J = D.jacobian(dt, ev)
+                prof["assembly"] += clock() - tic
+                if not self._set_matrix(J):
                     self._lu = None
                     return out
-                self._lu, self._lu_dt, fresh = lu, dt, True
+                lu = True
+                self._lu, self._lu_dt, fresh = True, dt, True
                 self._lu_at = x.copy()  # where it was built: a checkpoint rebuilds it
                 out.factorizations += 1
                 eta_prev = None
-            dx = lu.solve(-R)
+            try:
+                dx = self._solve(-R)
+            except RuntimeError:  # a fallback factorisation found the matrix singular
+                self._lu = None
+                return out
             out.linear_solves += 1
             out.iterations += 1
             if not np.isfinite(dx).all():
@@ -333,8 +433,10 @@ class BCREModel(EngineModel):
             rn_prev = float(np.linalg.norm(R))
             for _ls in range(6):  # backtracking on ||R|| (fresh matrix only)
                 x = x_prev + dx
+                tic = clock()
                 ev = D.evaluate(x[:N], x[N:], jacobian=False)
                 R, Rh_raw = D.residual(x[:N], x[N:], h, m, dt, F, ev)
+                prof["assembly"] += clock() - tic
                 rn = float(np.linalg.norm(R))
                 if not fresh or (np.isfinite(rn) and rn <= 1.0001 * rn_prev):
                     break
@@ -351,13 +453,13 @@ class BCREModel(EngineModel):
                 out.converged = bool(np.isfinite(x).all())
                 break
             if not fresh and theta >= 1.0:
-                x, R, lu = x_prev, R_prev, None  # a stale matrix diverges: rebuild it
+                x, R, lu = x_prev, R_prev, False  # a stale matrix diverges: rebuild it
                 continue
             if eta > 1e6:
                 self._lu = None  # diverging: give up, the step is retried
                 return out
             if theta > self.theta_max or not self.reuse:
-                lu = None  # slow: rebuild the matrix at this iterate
+                lu = False  # slow: rebuild the matrix at this iterate
         else:
             return out
         h1, m1 = x[:N].copy(), x[N:].copy()
@@ -369,11 +471,18 @@ class BCREModel(EngineModel):
         out.inflow = float(dt * F.sum())
         out.info = {"ev": ev}
         if estimate:
+            tic = clock()
             Fh1, Fm1 = D.rhs(h1, m1, F, ev)
             Fh0, Fm0 = D.rhs(h, m, F)
             rhs = 0.5 * dt * np.concatenate((np.where(D.is_fixed, 0.0, Fh1 - Fh0), Fm1 - Fm0))
-            e = lu.solve(rhs)
+            prof["estimate"] += clock() - tic
+            try:
+                e = self._solve(rhs, part="estimate")
+            except RuntimeError:
+                self._lu = None
+                return out
             out.linear_solves += 1
+            tic = clock()
             eh = e[:N]
             V = D.V
             th = h1 - self.h0
@@ -381,11 +490,14 @@ class BCREModel(EngineModel):
                 float(V.sum())
             )
             out.error = math.sqrt(float(V @ (eh * eh))) / tol
+            prof["estimate"] += clock() - tic
         return out
 
     # ------------------------------------------------------------------ run engine
     def begin_run(self) -> None:
-        self._lu, self._lu_at = None, None
+        self._reset_profile()
+        self._solver = None
+        self._new_solver()
 
     def initial_state(self) -> dict:
         return {"h": self.h0.copy(), "m": np.zeros(self.disc.N)}
@@ -423,13 +535,14 @@ class BCREModel(EngineModel):
             x, dt = memory["lu_at"], float(memory["lu_dt"])
             D = self.disc
             ev = D.evaluate(x[: D.N], x[D.N :], jacobian=True)
-            self._lu = spla.splu(D.jacobian(dt, ev).tocsc(), permc_spec="COLAMD")
-            self._lu_dt, self._lu_at = dt, x
+            if self._set_matrix(D.jacobian(dt, ev)):
+                self._lu, self._lu_dt, self._lu_at = True, dt, x
 
     def run_options(self) -> dict:
         return {"dt0": self.dt0, "dt_max": self.dt_max}
 
     def make_result(self, *, state, rolling_volume, min_m, **run) -> BCREResult:
+        self._flush_counters()
         return BCREResult(
             h=state["h"],
             m=state["m"],

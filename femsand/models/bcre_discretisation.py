@@ -116,14 +116,15 @@ class BCREDiscretisation:
         self._nnz = uniq.size
 
     # -- element quantities ---------------------------------------------------------
-    def local(self, h: np.ndarray) -> dict:
+    def local(self, h: np.ndarray, derivatives: bool = True) -> dict:
         r"""Per-triangle gradient ``g``, ``s_i = g . grad phi_i``, :math:`\psi_T`, and the
         upwind slope seen from each vertex with its derivatives.
 
         The slope that vertex ``i`` sees in ``T`` is :math:`q_{T,i} = \chi_{T,i}|g_T|^2/k^2`,
         with :math:`\chi = S(\cos\theta_{T,i} / c_0)`, :math:`\cos\theta = s_i / (|g|\,
         |\nabla\phi_i|)` and ``S`` the C1 smoothstep: ``1`` if ``i`` is uphill in ``T``,
-        ``0`` if it is at the bottom (raising it would flatten ``T``).
+        ``0`` if it is at the bottom (raising it would flatten ``T``).  The derivatives
+        ``dq`` (T, 3, 3) only with ``derivatives``.
         """
         dphi = self.dphi
         g = np.einsum("tid,ti->td", dphi, h[self.t])  # (T, 2)
@@ -134,12 +135,14 @@ class BCREDiscretisation:
         cos = s / (gn[:, None] * self.dphi_norm)
         x = np.clip(cos / self.c0, 0.0, 1.0)
         chi = x * x * (3.0 - 2.0 * x)
+        q = chi * (g2 / self.k2)[:, None]
+        if not derivatives:
+            return dict(g=g, s=s, psi=psi, q=q)
         dchi_dx = 6.0 * x * (1.0 - x) / self.c0
         # d cos_i / d h_l = G_il / (|g| |dphi_i|) - s_i s_l / (|g|^3 |dphi_i|)
         dcos = (self.G - (s / gn[:, None] ** 2)[:, :, None] * s[:, None, :]) / (
             gn[:, None] * self.dphi_norm
         )[:, :, None]
-        q = chi * (g2 / self.k2)[:, None]
         dq = (
             dchi_dx[:, :, None] * dcos * (g2 / self.k2)[:, None, None]
             + chi[:, :, None] * (2.0 * s / self.k2[:, None])[:, None, :]
@@ -234,7 +237,7 @@ class BCREDiscretisation:
         r"""Spatial terms at ``(h, m)``: exchange ``E``, transport ``L m``, outflow ``B``
         and, with ``jacobian``, their derivatives (element blocks)."""
         N, t = self.N, self.t
-        loc = self.local(h)
+        loc = self.local(h, derivatives=jacobian)
         psi = loc["psi"]
         Psi, sigma = self.upwind_psi(loc)
         E = self.V * m * Psi / self.nu
