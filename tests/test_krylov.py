@@ -107,9 +107,15 @@ def test_singular_matrix_raises_in_the_direct_solver():
         NewtonSolver("direct").set_matrix(A)
 
 
-def test_auto_choice_and_bad_values():
-    assert choose_linear_solver("auto", AUTO_KRYLOV_UNKNOWNS - 1) == "direct"
-    assert choose_linear_solver("auto", AUTO_KRYLOV_UNKNOWNS) == "ilu"
+def test_auto_choice_and_bad_values(monkeypatch):
+    import femsand.solvers.krylov as krylov
+
+    # no measured crossover: always SuperLU
+    assert AUTO_KRYLOV_UNKNOWNS is None
+    assert choose_linear_solver("auto", 10**8) == "direct"
+    monkeypatch.setattr(krylov, "AUTO_KRYLOV_UNKNOWNS", 1000)
+    assert choose_linear_solver("auto", 999) == "direct"
+    assert choose_linear_solver("auto", 1000) == "ilu"
     assert choose_linear_solver("amg", 10) == "amg"
     for bad in ("cg", "", None, 3):
         with pytest.raises(InputError, match="linear_solver must be one of"):

@@ -179,7 +179,7 @@ class BCREModel(EngineModel):
         falling back to SuperLU with a :class:`~femsand.errors.SolverFallbackWarning`
         when they miss it.  ``"auto"`` takes ``"direct"`` below
         :data:`~femsand.solvers.krylov.AUTO_KRYLOV_UNKNOWNS` unknowns (``2 N``) and
-        ``"ilu"`` from there on (the measured crossover).
+        ``"ilu"`` from there on; no crossover was measured, so it is ``"direct"``.
     krylov_rtol : float
         Relative residual of the (row-scaled) Newton system every Krylov solve reaches.
     krylov_maxiter : int

@@ -53,15 +53,18 @@ __all__ = [
 #: Accepted values of ``linear_solver``.
 LINEAR_SOLVERS = ("auto", "direct", "amg", "ilu")
 
-#: ``"auto"`` uses ``"ilu"`` from this many unknowns (``2 N``) on, SuperLU below.
-#: Measured crossover on the open-disc growth run (benchmarks/bench_bcre.py --compare).
-AUTO_KRYLOV_UNKNOWNS = 60_000
+#: ``"auto"`` uses ``"ilu"`` from this many unknowns (``2 N``) on, SuperLU below;
+#: ``None``: always SuperLU.  No crossover was measured (benchmarks/bench_bcre.py
+#: --disc, open-disc growth runs side by side): with the exact zeros pruned, SuperLU
+#: was faster than ``"ilu"`` at 20k, 82k and 330k unknowns (1.4x at 20k and 1.6x at
+#: 82k per Newton iteration) and 13x faster than ``"amg"`` at 20k.
+AUTO_KRYLOV_UNKNOWNS: int | None = None
 
 
 def choose_linear_solver(linear_solver: str, unknowns: int) -> str:
     """The method of :class:`NewtonSolver` for ``linear_solver`` on ``unknowns`` unknowns:
-    ``"auto"`` is ``"direct"`` below :data:`AUTO_KRYLOV_UNKNOWNS` and ``"ilu"`` from
-    there on; the other values are returned unchanged.
+    ``"auto"`` is ``"direct"`` below :data:`AUTO_KRYLOV_UNKNOWNS` (always, while it is
+    ``None``) and ``"ilu"`` from there on; the other values are returned unchanged.
 
     Raises
     ------
@@ -74,7 +77,8 @@ def choose_linear_solver(linear_solver: str, unknowns: int) -> str:
             f"got {linear_solver!r}"
         )
     if linear_solver == "auto":
-        return "ilu" if unknowns >= AUTO_KRYLOV_UNKNOWNS else "direct"
+        limit = AUTO_KRYLOV_UNKNOWNS
+        return "ilu" if limit is not None and unknowns >= limit else "direct"
     return linear_solver
 
 
