@@ -127,10 +127,11 @@ class NewtonSolver:
     prune : bool
         Remove the entries of ``J`` that are exactly zero before anything else.  The
         BCRE Jacobian is assembled into a pattern fixed for the whole mesh, and
-        wherever ``m = 0`` on a flat surface most of its blocks vanish: measured 69 %
-        (41k triangles, t = 0.15) to 83 % (164k, t = 0.01) of the stored entries of
-        the open-disc growth run were zeros, which SuperLU factorises like any other
-        entry (0.61 s -> 0.12 s and 5.5 s -> 0.14 s with them pruned).
+        wherever ``m = 0`` on a flat surface most of its blocks vanish: 63 % and 69 % of
+        the stored entries at 10k and 41k triangles in the open-disc growth run at
+        t = 0.15 (benchmarks/results/bench_bcre_precond.txt), which SuperLU factorised
+        like any other entry; pruned, the factorisations of the 164k-triangle run took
+        33 instead of 1120 ms per Newton iteration (bench_bcre_solvers.txt).
 
     Attributes
     ----------
