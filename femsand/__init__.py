@@ -28,6 +28,7 @@ from femsand.errors import (
     Interrupted,
     MeshError,
     OutputError,
+    SolverFallbackWarning,
 )
 from femsand.inputs.sources import (
     DiskSource,
@@ -76,6 +77,7 @@ __all__ = [
     "ConvergenceError",
     "OutputError",
     "Interrupted",
+    "SolverFallbackWarning",
     "plot_surface",
     "plot_profile",
     "plot_history",

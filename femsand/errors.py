@@ -203,3 +203,19 @@ class Interrupted(KeyboardInterrupt):
     def exit_status(self) -> int:
         """The conventional shell status of the signal: 130 (SIGINT), 143 (SIGTERM)."""
         return 143 if self.signal == "SIGTERM" else 130
+
+
+class SolverFallbackWarning(RuntimeWarning):
+    """An iterative linear solve missed its tolerance (the message gives the residual
+    reached) and femsand solved the system with a direct factorisation instead.
+
+    Examples
+    --------
+    >>> import warnings
+    >>> import femsand as fs
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     warnings.warn("GMRES reached 3e-5, not 1e-8: SuperLU", fs.SolverFallbackWarning)
+    >>> issubclass(caught[0].category, RuntimeWarning)
+    True
+    """
