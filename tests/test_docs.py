@@ -13,15 +13,10 @@ import femsand as fs
 
 MODULES = ["femsand"] + sorted(m.name for m in pkgutil.walk_packages(fs.__path__, "femsand."))
 
-#: Documentation still to be written: the models' classes and results (with their
-#: methods) and the modules below are exempt from the completeness checks of this file
-#: until they are documented; their docstring examples run all the same.  Remove an
-#: entry when its docstrings (with Examples) or its ``__all__`` are done.
-PENDING = {
-    # exported names
-    "BCREModel",
-    # modules
-}
+#: Names exempt from the completeness checks of this file while their documentation
+#: is being written (their docstring examples run all the same); empty when every
+#: public name is documented.
+PENDING: set[str] = set()
 
 OPTIONS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
 

@@ -218,6 +218,24 @@ class BCREModel(EngineModel):
         (linear solves of the Newton iteration), ``estimate`` (the error estimate of
         the step control, including its linear solve), ``total`` (all of the steps),
         and the solver counters (``krylov_iterations``, ``fallbacks``, ...).
+
+    Examples
+    --------
+    The same pile with the direct and the ILU-preconditioned Krylov solves of the
+    Newton systems: the answers agree to the Newton tolerance.
+
+    >>> import numpy as np
+    >>> import femsand as fs
+    >>> dom = fs.Domain.disk(1.0, h=0.25)
+    >>> src = fs.DiskSource((0.0, 0.0), 0.3, 1.0)
+    >>> runs = [fs.BCREModel(dom, nu=0.2, lam=0.02, source=src, linear_solver=s).run(0.1)
+    ...         for s in ("direct", "ilu")]
+    >>> bool(np.abs(runs[0].h - runs[1].h).max() < 1e-6 * runs[0].h.max())
+    True
+    >>> fs.BCREModel(dom, nu=-0.1)
+    Traceback (most recent call last):
+        ...
+    femsand.errors.InputError: nu must be > 0, got -0.1
     """
 
     def __init__(
