@@ -13,10 +13,6 @@ import femsand as fs
 
 MODULES = ["femsand"] + sorted(m.name for m in pkgutil.walk_packages(fs.__path__, "femsand."))
 
-#: Names exempt from the completeness checks of this file while their documentation
-#: is being written (their docstring examples run all the same); empty when every
-#: public name is documented.
-PENDING: set[str] = set()
 
 OPTIONS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
 
@@ -35,20 +31,13 @@ def test_docstring_examples(name):
     assert not failures, "failing docstring examples in " + "\n".join(failures)
 
 
-def test_pending_entries_exist():
-    """Every PENDING entry names an exported object or a module (no typo hides a gap)."""
-    unknown = sorted(p for p in PENDING if p not in fs.__all__ and p not in MODULES)
-    assert not unknown
-
-
 def test_every_module_declares_all():
     """Every module has ``__all__`` and every name in it exists."""
     missing, dangling = [], []
     for name in MODULES:
         module = importlib.import_module(name)
         if not hasattr(module, "__all__"):
-            if name not in PENDING:
-                missing.append(name)
+            missing.append(name)
             continue
         dangling += [f"{name}.{n}" for n in module.__all__ if not hasattr(module, n)]
     assert not missing, f"modules without __all__: {missing}"
@@ -60,7 +49,7 @@ def _exported():
     modules it exports (``femsand.analytic``, ``femsand.diagnostics``)."""
     out = []
     for name in fs.__all__:
-        if name.startswith("__") or name in PENDING:
+        if name.startswith("__"):
             continue
         obj = getattr(fs, name)
         if inspect.ismodule(obj):

@@ -10,6 +10,7 @@ the fitted order is the least-squares slope of ``log e`` against ``log h``.
 from __future__ import annotations
 
 import csv
+import io
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -18,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from femsand.errors import InputError
+from femsand.io.files import atomic_write_text
 from femsand.mesh.domain import Domain
 from femsand.mesh.p1 import P1Space, locate_points, p1_space
 
@@ -227,10 +229,11 @@ class RefinementTable:
         """
         path = Path(path)
         rows = self.rows()
-        with open(path, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+        atomic_write_text(path, buf.getvalue())
         return path
 
     def plot(self, png: str | Path) -> Path:

@@ -50,10 +50,14 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (see :func:`atomic_path`)."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
+def atomic_write_text(path: str | os.PathLike, text: str, durable: bool = False) -> None:
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_path`), line ends as
+    given; ``durable=True`` also flushes it to the disk (fsync) before the rename."""
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        f.write(text)
+        if durable:
+            f.flush()
+            os.fsync(f.fileno())
 
 
 def check_writable(path: str | os.PathLike, what: str, folder: bool = False) -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from femsand.errors import InputError
-from femsand.io.files import atomic_path
+from femsand.io.files import atomic_write_text
 
 __all__ = ["SweepTable", "METRICS"]
 
@@ -130,10 +130,7 @@ class SweepTable:
         precision.  Returns the path."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
-            f.write(self.csv_text())
-            f.flush()
-            os.fsync(f.fileno())
+        atomic_write_text(path, self.csv_text(), durable=True)
         return path
 
     def __str__(self) -> str:

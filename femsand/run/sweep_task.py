@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from femsand.io.files import atomic_path
+from femsand.io.files import atomic_write_text
 
 __all__ = ["RunTask", "execute", "result_row", "read_row", "write_json"]
 
@@ -64,10 +64,7 @@ def write_json(path: Path, data) -> None:
     """Write ``data`` as JSON, atomically."""
     from femsand.run.sweep import _json
 
-    with atomic_path(path) as tmp, open(tmp, "w") as f:
-        f.write(json.dumps(json.loads(_json(data)), indent=1))
-        f.flush()
-        os.fsync(f.fileno())
+    atomic_write_text(path, json.dumps(json.loads(_json(data)), indent=1), durable=True)
 
 
 def read_row(folder: str | Path) -> dict | None:
