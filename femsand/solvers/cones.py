@@ -10,13 +10,27 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["jnorm", "NTScaling", "jprod", "jdiv", "ConeMap"]
+__all__ = ["vnorm", "jnorm", "NTScaling", "jprod", "jdiv", "ConeMap"]
+
+
+def vnorm(v):
+    """|v_1| = sqrt(v_1^2 + v_2^2) of every cone vector (``np.hypot`` costs about ten
+    times as much; the cone vectors of the interior point are far from overflow)."""
+    r = v[1] * v[1]
+    r += v[2] * v[2]
+    return np.sqrt(r, out=r)
 
 
 def jnorm(v):
     """sqrt(v0^2 - |v1|^2), computed as sqrt((v0-|v1|)(v0+|v1|)), floored at rounding level."""
-    r = np.hypot(v[1], v[2])
-    return np.sqrt(np.maximum((v[0] - r) * (v[0] + r), np.maximum(1e-15 * v[0], 1e-150) ** 2))
+    r = vnorm(v)
+    d = v[0] - r
+    r += v[0]
+    r *= d
+    floor = np.maximum(1e-15 * v[0], 1e-150)
+    floor *= floor
+    np.maximum(r, floor, out=r)
+    return np.sqrt(r, out=r)
 
 
 class NTScaling:
@@ -39,6 +53,7 @@ class NTScaling:
         self.ieta = 1.0 / self.eta
         self.lam = self.w(z)  # lambda = W z = W^-1 s
         self.lnrm = np.sqrt(ns * nz)  # sqrt(lambda^T J lambda)
+        self._unit = None
 
     def _apply(self, v, sign, scale):
         """``W v`` (sign +1, scale eta) or ``W^-1 v`` (sign -1, scale 1/eta): the inverse
@@ -79,29 +94,37 @@ class NTScaling:
         out *= self.ieta
         return out
 
+    def _unit_lambda(self):
+        """lambda normalised to the unit hyperboloid and ``1 / (1 + l0)``, computed at the
+        first step-length computation of an iteration and kept for the others."""
+        if self._unit is None:
+            il = 1.0 / self.lnrm
+            l0, lx, ly = self.lam[0] * il, self.lam[1] * il, self.lam[2] * il
+            ql = 1.0 + l0
+            np.reciprocal(ql, out=ql)
+            self._unit = (il, l0, lx, ly, ql)
+        return self._unit
+
     def max_step(self, *ds):
         """Largest alpha with lambda + alpha d in every cone, for each d (inf if none)."""
-        # lambda normalised to the unit hyperboloid (computed here, not stored: on 1M
-        # triangles every stored per-triangle array costs 9 MB)
-        il = 1.0 / self.lnrm
-        l0, lx, ly = self.lam[0] * il, self.lam[1] * il, self.lam[2] * il
-        ql = 1.0 / (1.0 + l0)
+        il, l0, lx, ly, ql = self._unit_lambda()
         m = 0.0
         for d in ds:
             # Lorentz boost taking lambda/|lambda|_J to e applied to d: e + alpha rho must
             # stay in the cone, i.e. alpha (|rho_1| - rho_0) <= 1
-            dd = lx * d[1] + ly * d[2]
+            dd = lx * d[1]
+            dd += ly * d[2]
             rho0 = l0 * d[0]
             rho0 -= dd
-            t = dd * ql
-            t -= d[0]
-            r1 = t * lx
+            dd *= ql
+            dd -= d[0]
+            r1 = dd * lx
             r1 += d[1]
-            r2 = t * ly
-            r2 += d[2]
+            dd *= ly
+            dd += d[2]
             r1 *= r1
-            r2 *= r2
-            r1 += r2
+            dd *= dd
+            r1 += dd
             np.sqrt(r1, out=r1)
             r1 -= rho0
             r1 *= il
@@ -151,6 +174,7 @@ class ConeMap:
         # gradient operators costs about 80 MB
         self.GxT, self.GyT = problem.Gx.T, problem.Gy.T
         T = problem.ntri
+        self._narea = -problem.area  # the sign of A folded into the areas
         self.h = np.empty((3, T))
         self.h[0] = problem.area * problem.k
         self.h[1] = problem.area * problem.c[:, 0]
@@ -160,10 +184,12 @@ class ConeMap:
         """``A x``, shape (3, T)."""
         out = np.empty((3, self.area.size))
         out[0] = 0.0
-        np.multiply(self.Gx @ x, self.area, out=out[1])
-        np.multiply(self.Gy @ x, self.area, out=out[2])
-        return np.negative(out, out=out)
+        np.multiply(self.Gx @ x, self._narea, out=out[1])
+        np.multiply(self.Gy @ x, self._narea, out=out[2])
+        return out
 
     def transpose(self, z):
         """``A^T z`` for z of shape (3, T)."""
-        return -(self.GxT @ (self.area * z[1]) + self.GyT @ (self.area * z[2]))
+        out = self.GxT @ (self._narea * z[1])
+        out += self.GyT @ (self._narea * z[2])
+        return out

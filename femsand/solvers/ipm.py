@@ -82,10 +82,25 @@ class _Newton:
         returns ``dx, W^-1 ds, W dz``."""
         W, A = self.W, self.cmap
         u = jdiv(self.lam, rc, self.lnrm)
-        dx = self.fac.solve(rhs_x + A.transpose(W.winv2(rhs_z) - W.winv(u)))
+        v = W.winv2(rhs_z)
+        v -= W.winv(u)
+        v = A.transpose(v)
+        v += rhs_x
+        dx = self.fac.solve(v)
+        del v
         self.solves += 1
-        dzt = W.winv(A.apply(dx) - rhs_z) + u
-        return dx, u - dzt, dzt
+        v = A.apply(dx)
+        v -= rhs_z
+        dzt = W.winv(v)
+        del v
+        dzt += u
+        np.subtract(u, dzt, out=u)
+        return dx, u, dzt
+
+    def release(self) -> None:
+        """Drop the references to the iteration's scaling and right-hand sides."""
+        self.W = self.lam = self.lnrm = None
+        self._rx = self._rz = self._w2rz = None
 
     def set_residuals(self, rx, rz):
         """The right-hand sides ``-rx, -rz`` that the predictor and every Mehrotra
@@ -99,13 +114,18 @@ class _Newton:
         u = jdiv(self.lam, rc, self.lnrm)
         v = W.winv(u)
         v += self._w2rz
-        dx = self.fac.solve(-(self._rx + A.transpose(v)))
+        v = A.transpose(v)
+        v += self._rx
+        np.negative(v, out=v)
+        dx = self.fac.solve(v)
         self.solves += 1
         v = A.apply(dx)
         v += self._rz
         dzt = W.winv(v)
+        del v
         dzt += u
-        return dx, u - dzt, dzt
+        np.subtract(u, dzt, out=u)
+        return dx, u, dzt
 
     def refined(self, rhs_x, rhs_z, rc, step, passes: int):
         """Iterative refinement of a reduced solve on the full Newton system
@@ -116,9 +136,17 @@ class _Newton:
         nrc = max(np.linalg.norm(rc), 1e-300)
         best = None
         for it in range(passes + 1):
-            e1 = rhs_x - self.M @ dx - A.transpose(W.winv(dzt))
-            e2 = rhs_z - A.apply(dx) - W.w(dst)
-            e3 = rc - jprod(self.lam, dst + dzt)
+            # residuals of the full system, built in place (every (3, T) temporary
+            # counts on a large mesh)
+            e1 = self.M @ dx
+            e1 += A.transpose(W.winv(dzt))
+            np.subtract(rhs_x, e1, out=e1)
+            e2 = A.apply(dx)
+            e2 += W.w(dst)
+            np.subtract(rhs_z, e2, out=e2)
+            e3 = dst + dzt
+            e3 = jprod(self.lam, e3)
+            np.subtract(rc, e3, out=e3)
             nrm = (
                 np.linalg.norm(e1) / self.nb
                 + np.linalg.norm(e2) / self.nh
@@ -133,7 +161,12 @@ class _Newton:
                 break
             cx, cs, cz = self.reduced(e1, e2, e3)
             del e1, e2, e3
-            dx, dst, dzt = dx + cx, dst + cs, dzt + cz
+            dx = dx + cx
+            del cx
+            dst = dst + cs
+            del cs
+            dzt = dzt + cz
+            del cz
         return dx, dst, dzt
 
 
@@ -144,7 +177,9 @@ def _mehrotra_correctors(newton: _Newton, ll, sigma_mu, step, amax, rc, count, s
     for _ in range(count):
         if amax >= 1.0 / step_fraction:
             break
-        rc2 = -ll - jprod(step[1], step[2])
+        rc2 = jprod(step[1], step[2])
+        rc2 += ll
+        np.negative(rc2, out=rc2)
         rc2[0] += sigma_mu
         d2 = newton.direction(rc2)
         a2max = W.max_step(d2[1], d2[2])
@@ -459,13 +494,20 @@ def solve_ipm(
         dxa, dsa, dza = newton.direction(-ll)
         aa = min(1.0, W.max_step(dsa, dza))
         # Mehrotra centring from the predicted complementarity
-        ga = float(np.sum(jprod(lam + aa * dsa, lam + aa * dza)[0]))
+        # (lam + aa dsa)^T (lam + aa dza), expanded to avoid two temporaries of shape (3, T)
+        ga = float(
+            np.vdot(lam, lam)
+            + aa * (np.vdot(lam, dza) + np.vdot(dsa, lam))
+            + aa * aa * np.vdot(dsa, dza)
+        )
         sigma = min(1.0, max(0.0, ga / max(gap, 1e-300))) ** 3
         if gap_done:
             # gap already small enough, residuals not: keep mu (pure centring) so that the
             # iterates do not run into the cone boundary at rounding level
             sigma = 1.0
-        rc = -ll - jprod(dsa, dza)
+        rc = jprod(dsa, dza)
+        rc += ll
+        np.negative(rc, out=rc)
         rc[0] += sigma * mu
         del dxa, dsa, dza
         step = newton.direction(rc)
@@ -487,9 +529,22 @@ def solve_ipm(
         if verbose:
             log.info("      alpha_aff %.3f sigma %.2e alpha %.3f", aa, sigma, alpha)
         dx, dst, dzt = step
+        del step
         x = x + alpha * dx
-        s += alpha * W.w(dst)
-        z += alpha * W.winv(dzt)
+        del dx
+        ds = W.w(dst)
+        del dst
+        ds *= alpha
+        s += ds
+        del ds
+        dz = W.winv(dzt)
+        del dzt
+        dz *= alpha
+        z += dz
+        # nothing of this iteration outlives it: on 1M triangles each (3, T) array is
+        # 26 MB, and the next scaling is built before the next factorisation
+        del dz, W, lam, ll, rc
+        newton.release()
 
     lam_out = -z[1:].T.copy()
     elapsed = time.perf_counter() - t_start
