@@ -18,6 +18,7 @@ the share of the factorisation.
 Usage::
 
     python benchmarks/bench_ipm_cost.py --sizes 262k,1M
+    python benchmarks/bench_ipm_cost.py --sizes 1M --compare ../femsand-old   # side by side
 """
 
 from __future__ import annotations
@@ -90,35 +91,48 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="262k")
     ap.add_argument("--cases", default="young,critical")
+    ap.add_argument(
+        "--compare",
+        default=None,
+        help="another checkout of femsand: each problem is run with both, one after the other",
+    )
     ap.add_argument("--_child", nargs=2, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args._child:
         child(*args._child)
         return
     print(f"bench_ipm_cost: {' '.join(sys.argv)}; load {os.getloadavg()[0]:.2f}")
+    roots = [("this", __file__)]
+    if args.compare:
+        roots.append(("other", os.path.join(args.compare, "benchmarks", "bench_ipm_cost.py")))
+        print(f"this: {_REPO}; other: {os.path.abspath(args.compare)}")
     hdr = (
-        f"{'case':8s} {'tri':>8s} {'it':>3s} {'solves':>6s} {'s/it':>6s} | {'assemble':>8s} "
+        f"{'code':5s} {'case':8s} {'tri':>8s} {'it':>3s} {'solves':>6s} {'s/it':>6s} | "
+        f"{'assemble':>8s} "
         f"{'factor':>7s} {'solve':>7s} {'rest':>7s} (s/it) | {'factor %':>8s} "
         f"{'setup s':>7s} {'step s':>7s} {'MiB':>6s}"
     )
     print(hdr)
     print("-" * len(hdr))
     for size in args.sizes.split(","):
-        for case in args.cases.split(","):
+        for case, (label, script) in ((c, r) for c in args.cases.split(",") for r in roots):
             out = subprocess.run(
-                [sys.executable, __file__, "--_child", case, size],
+                [sys.executable, script, "--_child", case, size],
                 capture_output=True,
                 text=True,
                 env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"},
             )
             if out.returncode != 0:
-                print(f"{case:8s} {size:>8s} FAILED: {out.stderr.strip().splitlines()[-1]}")
+                print(
+                    f"{label:5s} {case:8s} {size:>8s} FAILED: {out.stderr.strip().splitlines()[-1]}"
+                )
                 continue
             d = json.loads(out.stdout.strip().splitlines()[-1])
             it = d["it"]
             per = {k: d[k] / it for k in ("assemble", "factor", "solve", "rest")}
             print(
-                f"{case:8s} {d['tri']:8d} {it:3d} {d['solves']:6d} {d['total'] / it:6.3f} | "
+                f"{label:5s} {case:8s} {d['tri']:8d} {it:3d} {d['solves']:6d} "
+                f"{d['total'] / it:6.3f} | "
                 f"{per['assemble']:8.3f} {per['factor']:7.3f} {per['solve']:7.3f} "
                 f"{per['rest']:7.3f}        | {100 * d['factor'] / d['total']:7.1f}% "
                 f"{d['setup']:7.2f} {d['wall']:7.2f} {d['rss']:6.0f}",
@@ -128,7 +142,8 @@ def main(argv=None) -> None:
         "s/it: seconds per interior-point iteration; assemble: H into its fixed pattern; "
         "factor: numeric Cholesky (the first includes the symbolic analysis); solve: "
         "triangular solves; rest: cone algebra, residuals, step lengths; setup: pattern "
-        "and symbolic data; step s: the whole model step; MiB: peak RSS of the subprocess"
+        "and symbolic data; step s: the whole model step; MiB: peak RSS of the subprocess; "
+        "code: this checkout or the one given by --compare"
     )
 
 

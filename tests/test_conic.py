@@ -179,3 +179,51 @@ def test_zero_load_gives_zero(disk_open):
         sol = solver(prob)
         assert np.max(np.abs(sol.x)) <= 1e-8
         assert np.max(np.abs(sol.lam)) <= 1e-8
+
+
+def _interior_cones(rng, T):
+    v = rng.standard_normal((3, T))
+    v[0] = np.sqrt(v[1] ** 2 + v[2] ** 2) * (1.0 + rng.random(T)) + 1e-3
+    return v
+
+
+@pytest.mark.parametrize("block", [5, 64, 10**6])
+def test_cone_algebra_identities_in_blocks(monkeypatch, block):
+    """The Nesterov-Todd scaling and the Jordan algebra, evaluated block by block (and in
+    one block), satisfy their defining identities cone by cone."""
+    from femsand.solvers import cones
+
+    monkeypatch.setattr(cones, "BLOCK", block)
+    rng = np.random.default_rng(3)
+    T = 203  # not a multiple of the blocks
+    s, z, u = _interior_cones(rng, T), _interior_cones(rng, T), rng.standard_normal((3, T))
+    W = cones.NTScaling(s, z)
+    lam = W.lam
+    np.testing.assert_allclose(W.winv(s), lam, rtol=1e-12, atol=1e-12)  # W z = W^-1 s
+    np.testing.assert_allclose(W.winv(W.w(u)), u, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(W.winv2(u), W.winv(W.winv(u)), rtol=1e-11, atol=1e-12)
+    jl = np.sqrt(lam[0] ** 2 - lam[1] ** 2 - lam[2] ** 2)
+    np.testing.assert_allclose(W.lnrm, jl, rtol=1e-10)
+    np.testing.assert_allclose(cones.jnorm(s) * cones.jnorm(z), jl**2, rtol=1e-10)
+    np.testing.assert_allclose(
+        cones.jdiv(lam, cones.jprod(lam, u), W.lnrm), u, rtol=1e-10, atol=1e-10
+    )
+    # the step length: lam + a d stays in every cone and touches the boundary of one
+    d = rng.standard_normal((3, T))
+    a = W.max_step(d)
+    v = lam + a * d
+    gap = v[0] - np.sqrt(v[1] ** 2 + v[2] ** 2)
+    assert gap.min() >= -1e-12 * np.abs(v).max()
+    assert np.abs(gap).min() <= 1e-9 * np.abs(v).max()
+    v = lam + 1.01 * a * d
+    assert (v[0] - np.sqrt(v[1] ** 2 + v[2] ** 2)).min() < 0
+
+
+def test_ipm_answer_does_not_depend_on_the_blocks(monkeypatch, disk_open):
+    from femsand.solvers import cones
+
+    one = solve_ipm(disk_open)
+    monkeypatch.setattr(cones, "BLOCK", 37)
+    many = solve_ipm(disk_open)
+    assert many.iterations == one.iterations
+    np.testing.assert_allclose(many.x, one.x, rtol=0, atol=1e-12 * np.abs(one.x).max())

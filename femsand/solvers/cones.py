@@ -10,7 +10,20 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["vnorm", "jnorm", "NTScaling", "jprod", "jdiv", "ConeMap"]
+__all__ = ["BLOCK", "blocks", "vnorm", "jnorm", "NTScaling", "jprod", "jdiv", "ConeMap"]
+
+
+#: Cones per block of the cone algebra.  Every operation runs block by block, so that
+#: its temporaries stay in the processor's cache: on 1M triangles a step-length
+#: computation took 59 ms instead of 105 ms (blocks of 8k-32k cones measured alike).
+BLOCK = 16384
+
+
+def blocks(n: int):
+    """Slices of at most :data:`BLOCK` cones covering ``range(n)``."""
+    if n <= BLOCK:
+        return (slice(None),)
+    return [slice(i, min(i + BLOCK, n)) for i in range(0, n, BLOCK)]
 
 
 def vnorm(v):
@@ -23,14 +36,18 @@ def vnorm(v):
 
 def jnorm(v):
     """sqrt(v0^2 - |v1|^2), computed as sqrt((v0-|v1|)(v0+|v1|)), floored at rounding level."""
-    r = vnorm(v)
-    d = v[0] - r
-    r += v[0]
-    r *= d
-    floor = np.maximum(1e-15 * v[0], 1e-150)
-    floor *= floor
-    np.maximum(r, floor, out=r)
-    return np.sqrt(r, out=r)
+    out = np.empty(v.shape[1])
+    for b in blocks(v.shape[1]):
+        vb = v[:, b]
+        r = vnorm(vb)
+        d = vb[0] - r
+        r += vb[0]
+        r *= d
+        floor = np.maximum(1e-15 * vb[0], 1e-150)
+        floor *= floor
+        np.maximum(r, floor, out=r)
+        np.sqrt(r, out=out[b])
+    return out
 
 
 class NTScaling:
@@ -41,37 +58,66 @@ class NTScaling:
     """
 
     def __init__(self, s, z):
-        ns, nz = jnorm(s), jnorm(z)
-        sb = s / ns
-        zb = z / nz
-        gam2 = 2.0 * np.sqrt(0.5 * (1.0 + sb[0] * zb[0] + sb[1] * zb[1] + sb[2] * zb[2]))
-        self.wx = (sb[1] - zb[1]) / gam2
-        self.wy = (sb[2] - zb[2]) / gam2
-        self.w0 = np.sqrt(1.0 + self.wx * self.wx + self.wy * self.wy)
-        self.q = 1.0 / (1.0 + self.w0)
-        self.eta = np.sqrt(ns / nz)
-        self.ieta = 1.0 / self.eta
+        T = s.shape[1]
+        self.wx, self.wy, self.w0, self.q = (np.empty(T) for _ in range(4))
+        self.eta, self.ieta, self.lnrm = np.empty(T), np.empty(T), np.empty(T)
+        for b in blocks(T):
+            sb, zb = s[:, b], z[:, b]
+            ns, nz = jnorm(sb), jnorm(zb)
+            sb = sb / ns
+            zb = zb / nz
+            # gamma = sqrt((1 + sb^T zb) / 2); w1 = (sb_1 - zb_1) / (2 gamma)
+            g = sb[0] * zb[0]
+            g += sb[1] * zb[1]
+            g += sb[2] * zb[2]
+            g += 1.0
+            g *= 2.0
+            np.sqrt(g, out=g)
+            wx, wy = self.wx[b], self.wy[b]
+            np.subtract(sb[1], zb[1], out=wx)
+            wx /= g
+            np.subtract(sb[2], zb[2], out=wy)
+            wy /= g
+            w0 = self.w0[b]
+            np.multiply(wx, wx, out=w0)
+            w0 += wy * wy
+            w0 += 1.0
+            np.sqrt(w0, out=w0)
+            np.add(w0, 1.0, out=self.q[b])
+            np.reciprocal(self.q[b], out=self.q[b])
+            np.divide(ns, nz, out=self.eta[b])
+            np.sqrt(self.eta[b], out=self.eta[b])
+            np.reciprocal(self.eta[b], out=self.ieta[b])
+            ns *= nz
+            np.sqrt(ns, out=self.lnrm[b])  # sqrt(lambda^T J lambda)
         self.lam = self.w(z)  # lambda = W z = W^-1 s
-        self.lnrm = np.sqrt(ns * nz)  # sqrt(lambda^T J lambda)
         self._unit = None
 
     def _apply(self, v, sign, scale):
         """``W v`` (sign +1, scale eta) or ``W^-1 v`` (sign -1, scale 1/eta): the inverse
         of the NT scaling is the same matrix with ``w1 -> -w1`` and ``eta -> 1/eta``."""
-        d = self.wx * v[1] + self.wy * v[2]
-        if sign < 0:
-            d = -d
-        t = v[0] + d * self.q
-        if sign < 0:
-            t = -t
         out = np.empty_like(v)
-        np.multiply(self.w0, v[0], out=out[0])
-        out[0] += d
-        np.multiply(t, self.wx, out=out[1])
-        out[1] += v[1]
-        np.multiply(t, self.wy, out=out[2])
-        out[2] += v[2]
-        out *= scale
+        for b in blocks(v.shape[1]):
+            wx, wy, sc = self.wx[b], self.wy[b], scale[b]
+            v0, v1, v2 = v[0, b], v[1, b], v[2, b]
+            o0, o1, o2 = out[0, b], out[1, b], out[2, b]
+            d = wx * v1
+            d += wy * v2
+            if sign < 0:
+                np.negative(d, out=d)
+            t = d * self.q[b]
+            t += v0
+            if sign < 0:
+                np.negative(t, out=t)
+            np.multiply(self.w0[b], v0, out=o0)
+            o0 += d
+            o0 *= sc
+            np.multiply(t, wx, out=o1)
+            o1 += v1
+            o1 *= sc
+            np.multiply(t, wy, out=o2)
+            o2 += v2
+            o2 *= sc
         return out
 
     def w(self, v):
@@ -82,16 +128,25 @@ class NTScaling:
 
     def winv2(self, v):
         """W^-2 v = eta^-2 (2 (Jw)(Jw)^T - J) v."""
-        d = 2.0 * (self.w0 * v[0] - self.wx * v[1] - self.wy * v[2])
         out = np.empty_like(v)
-        np.multiply(d, self.w0, out=out[0])
-        out[0] -= v[0]
-        np.multiply(d, self.wx, out=out[1])
-        np.subtract(v[1], out[1], out=out[1])
-        np.multiply(d, self.wy, out=out[2])
-        np.subtract(v[2], out[2], out=out[2])
-        out *= self.ieta
-        out *= self.ieta
+        for b in blocks(v.shape[1]):
+            w0, wx, wy = self.w0[b], self.wx[b], self.wy[b]
+            v0, v1, v2 = v[0, b], v[1, b], v[2, b]
+            o0, o1, o2 = out[0, b], out[1, b], out[2, b]
+            e2 = self.ieta[b] * self.ieta[b]
+            d = w0 * v0
+            d -= wx * v1
+            d -= wy * v2
+            d *= 2.0
+            np.multiply(d, w0, out=o0)
+            o0 -= v0
+            o0 *= e2
+            np.multiply(d, wx, out=o1)
+            np.subtract(v1, o1, out=o1)
+            o1 *= e2
+            np.multiply(d, wy, out=o2)
+            np.subtract(v2, o2, out=o2)
+            o2 *= e2
         return out
 
     def _unit_lambda(self):
@@ -109,39 +164,46 @@ class NTScaling:
         """Largest alpha with lambda + alpha d in every cone, for each d (inf if none)."""
         il, l0, lx, ly, ql = self._unit_lambda()
         m = 0.0
-        for d in ds:
-            # Lorentz boost taking lambda/|lambda|_J to e applied to d: e + alpha rho must
-            # stay in the cone, i.e. alpha (|rho_1| - rho_0) <= 1
-            dd = lx * d[1]
-            dd += ly * d[2]
-            rho0 = l0 * d[0]
-            rho0 -= dd
-            dd *= ql
-            dd -= d[0]
-            r1 = dd * lx
-            r1 += d[1]
-            dd *= ly
-            dd += d[2]
-            r1 *= r1
-            dd *= dd
-            r1 += dd
-            np.sqrt(r1, out=r1)
-            r1 -= rho0
-            r1 *= il
-            m = max(m, float(r1.max(initial=0.0)))
+        for b in blocks(il.size):
+            ilb, l0b, lxb, lyb, qlb = il[b], l0[b], lx[b], ly[b], ql[b]
+            for d in ds:
+                # Lorentz boost taking lambda/|lambda|_J to e applied to d: e + alpha rho
+                # must stay in the cone, i.e. alpha (|rho_1| - rho_0) <= 1
+                d0, d1, d2 = d[0, b], d[1, b], d[2, b]
+                dd = lxb * d1
+                dd += lyb * d2
+                rho0 = l0b * d0
+                rho0 -= dd
+                dd *= qlb
+                dd -= d0
+                r1 = dd * lxb
+                r1 += d1
+                dd *= lyb
+                dd += d2
+                r1 *= r1
+                dd *= dd
+                r1 += dd
+                np.sqrt(r1, out=r1)
+                r1 -= rho0
+                r1 *= ilb
+                m = max(m, float(r1.max(initial=0.0)))
         return 1.0 / m if m > 0 else np.inf
 
 
 def jprod(u, v):
     """Jordan product u o v = (u^T v, u0 v1 + v0 u1)."""
     out = np.empty_like(u)
-    np.multiply(u[0], v[0], out=out[0])
-    out[0] += u[1] * v[1]
-    out[0] += u[2] * v[2]
-    np.multiply(u[0], v[1], out=out[1])
-    out[1] += v[0] * u[1]
-    np.multiply(u[0], v[2], out=out[2])
-    out[2] += v[0] * u[2]
+    for b in blocks(u.shape[1]):
+        u0, u1, u2 = u[0, b], u[1, b], u[2, b]
+        v0, v1, v2 = v[0, b], v[1, b], v[2, b]
+        o0, o1, o2 = out[0, b], out[1, b], out[2, b]
+        np.multiply(u0, v0, out=o0)
+        o0 += u1 * v1
+        o0 += u2 * v2
+        np.multiply(u0, v1, out=o1)
+        o1 += v0 * u1
+        np.multiply(u0, v2, out=o2)
+        o2 += v0 * u2
     return out
 
 
@@ -149,15 +211,21 @@ def jdiv(lam, r, lnrm):
     """Solve lam o w = r for w (lam in the interior), lnrm = sqrt(lam^T J lam)."""
     out = np.empty_like(r)
     with np.errstate(all="ignore"):
-        w0 = (lam[0] * r[0] - lam[1] * r[1] - lam[2] * r[2]) / (lnrm * lnrm)
-        il0 = 1.0 / lam[0]
-        out[0] = w0
-        np.multiply(w0, lam[1], out=out[1])
-        np.subtract(r[1], out[1], out=out[1])
-        out[1] *= il0
-        np.multiply(w0, lam[2], out=out[2])
-        np.subtract(r[2], out[2], out=out[2])
-        out[2] *= il0
+        for b in blocks(r.shape[1]):
+            l0, l1, l2 = lam[0, b], lam[1, b], lam[2, b]
+            r0, r1, r2 = r[0, b], r[1, b], r[2, b]
+            o0, o1, o2 = out[0, b], out[1, b], out[2, b]
+            np.multiply(l0, r0, out=o0)
+            o0 -= l1 * r1
+            o0 -= l2 * r2
+            n2 = lnrm[b] * lnrm[b]
+            o0 /= n2
+            np.multiply(o0, l1, out=o1)
+            np.subtract(r1, o1, out=o1)
+            o1 /= l0
+            np.multiply(o0, l2, out=o2)
+            np.subtract(r2, o2, out=o2)
+            o2 /= l0
     return out
 
 
