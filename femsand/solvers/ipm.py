@@ -439,8 +439,12 @@ def solve_ipm(
     pres = dres = gap_rel = np.inf
     while True:
         Mx = M @ x
-        rx = Mx - b + cmap.transpose(z)
-        rz = cmap.apply(x) + s - h
+        rx = cmap.transpose(z)
+        rx += Mx
+        rx -= b
+        rz = cmap.apply(x)
+        rz += s
+        rz -= h
         gap = float(np.vdot(s, z))
         pres = np.linalg.norm(rz) / newton.nh
         dres = np.linalg.norm(rx) / max(newton.nb, np.linalg.norm(Mx))
