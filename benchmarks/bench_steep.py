@@ -7,10 +7,12 @@ Two supports on the unit disk, k = 1, a unit point source at the centre, 10 step
 * ``hill``: the conical hill ``h0 = 2 (0.4 - r)^+`` with the source on its apex (the
   grains run down the bare face and pile at its foot).
 
-Each is run side by side with the flat support ``h0 = 0`` (the present VI, with the
-default active region and on the whole mesh), same mesh, source and steps, in the same
-process with one BLAS thread.  Reported: interior-point iterations per step, passes of
-the bare-set fixed point per step, seconds per step and the ratio to the flat VI.
+Each is run with its passes on the active region (``region="auto"``, the default) and
+on the whole mesh, side by side with the flat support ``h0 = 0`` (the present VI, with
+the default active region and on the whole mesh), same mesh, source and steps, in the
+same process with one BLAS thread.  Reported: interior-point iterations per step,
+passes of the bare-set fixed point per step, the mean share of the free nodes the
+passes solved for, seconds per step and the ratios to the flat VI (default region).
 
     python benchmarks/bench_steep.py --h 0.05 0.03 0.02
 """
@@ -52,23 +54,26 @@ def main() -> None:
         print(f"BLAS thread pools: {pools}")
         print(
             f"{'case':>5} {'triangles':>9} {'it/step':>8} {'passes':>7} {'max':>4} "
-            f"{'s/step':>8} {'flat s/step':>11} {'ratio':>6} {'flat whole':>10} {'ratio':>6} "
-            f"{'balance':>8}"
+            f"{'region':>6} {'s/step':>8} {'whole it':>8} {'whole s':>8} {'flat s/step':>11} "
+            f"{'flat whole':>10} {'ratio':>6} {'whole ratio':>11} {'balance':>8}"
         )
         for h in args.h:
             dom = fs.Domain.disk(1.0, h=h, points=[(0.0, 0.0)])
             for case in ("pit", "hill"):
                 support, t_end = SUPPORTS[case]
                 res, _ = one(dom, support, t_end, args.steps)
+                sw, _ = one(dom, support, t_end, args.steps, region="whole")
                 flat, _ = one(dom, 0.0, t_end, args.steps)
                 whole, _ = one(dom, 0.0, t_end, args.steps, region="whole")
-                s = res.step_seconds.mean()
+                s, f = res.step_seconds.mean(), flat.step_seconds.mean()
+                balance = max(res.balance_error.max(), sw.balance_error.max())
                 print(
                     f"{case:>5} {dom.ntriangles:>9} {res.iterations.mean():>8.1f} "
                     f"{res.cover_passes.mean():>7.2f} {int(res.cover_passes.max()):>4} "
-                    f"{s:>8.3f} {flat.step_seconds.mean():>11.3f} "
-                    f"{s / flat.step_seconds.mean():>6.2f} {whole.step_seconds.mean():>10.3f} "
-                    f"{s / whole.step_seconds.mean():>6.2f} {res.balance_error.max():>8.1e}",
+                    f"{res.region_fraction.mean():>6.2f} {s:>8.3f} {sw.iterations.mean():>8.1f} "
+                    f"{sw.step_seconds.mean():>8.3f} {f:>11.3f} "
+                    f"{whole.step_seconds.mean():>10.3f} {s / f:>6.2f} "
+                    f"{sw.step_seconds.mean() / f:>11.2f} {balance:>8.1e}",
                     flush=True,
                 )
 

@@ -217,3 +217,21 @@ def test_a_cover_that_admits_no_surface_raises():
     model = fs.VariationalModel(dom, k=1.0, support=lambda x, y: 0.6 * x, source=1.0)
     with pytest.raises(fs.ConvergenceError, match="admits no surface"):
         model.run(t_end=1.0, dt=0.25, events=[fs.Event(0.5, k=0.5)])
+
+
+def test_passes_on_the_active_region_give_the_whole_mesh_answer():
+    # the hill's flat ground beyond the pile is free but carries no sand: the passes
+    # solve only for the pile and a halo, certified on the whole mesh
+    # (a young pile: at t = 0.1 the region held 21% to 44% of the free nodes, measured)
+    dom, model, auto = _run(0.05, _hill, 0.1, dt=0.02)
+    _, _, whole = _run(0.05, _hill, 0.1, dt=0.02, region="whole")
+    _, _, tight = _run(0.05, _hill, 0.1, dt=0.02, region="whole", tol=1e-11)
+    # within 10x the whole-mesh solver's own spread (tol 1e-10 against 1e-11), or 10x
+    # what the certificate lets through (a reaction on the cut up to 1e-8 of the
+    # step's volumes: measured 8e-9 of the pile height here)
+    spread = max(np.abs(whole.h - tight.h).max(), 1e-8 * whole.h.max())
+    assert np.abs(auto.h - whole.h).max() <= 10 * spread
+    assert np.array_equal(auto.bare, whole.bare)
+    np.testing.assert_array_equal(auto.cover_passes, whole.cover_passes)
+    assert auto.region_fraction.max() < 0.5 and np.all(whole.region_fraction == 1.0)
+    _check(auto, model)

@@ -148,8 +148,9 @@ class VariationalModel(EngineModel):
     support : float, array (N,) or callable f(x, y)
         Support surface ``h0`` (nodal), finite.  Where it is steeper than ``k`` the
         general model applies (:mod:`femsand.models.steep`): ``h >= h0``, the slope
-        bounded by ``k`` where sand lies, grains running down bare steep faces; each
-        step is then solved on the whole mesh.  Supports with ``|grad h0| <= k``
+        bounded by ``k`` where sand lies, grains running down bare steep faces; the
+        passes of each step are then solved on the active region too (``region``),
+        with every node that may be bare in it.  Supports with ``|grad h0| <= k``
         give the convex variational inequality, unchanged.
     source : Source, callable w(x, y, t), float or list, optional
         Source intensity ``w >= 0`` (see :func:`femsand.inputs.sources.as_source`).
