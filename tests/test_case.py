@@ -33,6 +33,10 @@ def test_shipped_case_runs_from_the_cli(case, tmp_path, capsys):
     assert np.all(np.diff(hist["outflow"]) >= -1e-12)
     last = meshio.read(entries[-1][1])
     slope, k = last.cell_data["slope"][0], last.cell_data["k"][0]
+    if "covered" in last.cell_data:  # a steep support: its bare faces keep their slope
+        covered = last.cell_data["covered"][0] > 0.5
+        assert covered.any() and not covered.all()
+        slope, k = slope[covered], k[covered]
     assert np.all(slope <= k * (1.01 if c.model.get("type") == "bcre" else 1 + 1e-6))
     assert last.point_data["thickness"].min() >= -1e-9
 
@@ -95,6 +99,29 @@ dt = 0.1
         (('shape = "disk"\n', 'file = "nowhere.msh"\n'), "[mesh].file: mesh file not found"),
         (("k = 1.0", "k = 1.0\nnu = 0.1"), "[model].nu: only for type = 'bcre'"),
         (("[time]", "[tiem]"), "case.tiem: unknown key"),
+        (
+            ("k = 1.0", 'k = 1.0\nsupport = {field = "h0"}'),
+            "[model].support.field: needs a mesh file ([mesh].file)",
+        ),
+        (
+            ("k = 1.0", "k = 1.0\nsupport = {radius = [0.0, 0.5, 0.4], height = [0, 1, 2]}"),
+            "[model].support.radius: expected increasing distances >= 0",
+        ),
+        (
+            ("k = 1.0", "k = 1.0\nsupport = {radius = [0.0, 0.5], height = [0.0]}"),
+            "[model].support: radius and height must have the same length (2 != 1)",
+        ),
+        (
+            ("k = 1.0", 'k = 1.0\nsupport = {file = "h0.npy", offset = 1.0}'),
+            "[model].support.offset: unknown key (expected one of: file)",
+        ),
+        (
+            (
+                "h = 0.2\n[model]\nk = 1.0",
+                'h = 0.2\nrefine = 1\n[model]\nk = 1.0\nsupport = {file = "h0.npy"}',
+            ),
+            "[model].support.file: a support given per node cannot be refined",
+        ),
     ],
 )
 def test_case_errors_name_the_key(tmp_path, edit, message):
@@ -126,3 +153,66 @@ def test_source_windows_in_case_files(tmp_path):
     case = load_case(_write(tmp_path, text))
     res = case.make_model(case.domain()).run(**case.run_kwargs(None))
     assert res.inflow[-1] == pytest.approx(2.0 * 0.05, rel=1e-12)
+
+
+def _hopper(x, y):
+    return 2.5 * np.maximum(np.hypot(x, y) - 0.3, 0.0)
+
+
+def test_steep_supports_as_a_mesh_field_a_npy_file_and_a_radial_profile(tmp_path, capsys):
+    # one support three ways on one mesh file: the point data of the mesh, a .npy file of
+    # nodal values and a radial profile give the same model and the same run
+    import femsand as fs
+
+    dom = fs.Domain.disk(1.0, h=0.15)
+    p = dom.mesh.p
+    h0 = _hopper(*p)
+    pts = np.column_stack((p.T, np.zeros(dom.nnodes)))
+    meshio.Mesh(pts, [("triangle", dom.mesh.t.T)], point_data={"h0": h0}).write(
+        tmp_path / "hopper.vtu"
+    )
+    np.save(tmp_path / "h0.npy", h0)
+    text = BASE.replace('shape = "disk"\nh = 0.2', 'file = "hopper.vtu"\nopen = "all"').replace(
+        "k = 1.0", "k = 0.7\nsupport = SUPPORT"
+    )
+    supports = {
+        "field": '{field = "h0"}',
+        "file": '{file = "h0.npy"}',
+        "radial": "{radius = [0.0, 0.3, 1.0], height = [0.0, 0.0, 1.75]}",
+    }
+    runs = {}
+    for name, sup in supports.items():
+        case = load_case(_write(tmp_path, text.replace("SUPPORT", sup)))
+        d = case.domain()
+        model = case.make_model(d)
+        # the mesh file's node order is the domain's: the support is the hopper's
+        np.testing.assert_allclose(model.h0, _hopper(*d.mesh.p), rtol=0, atol=1e-12)
+        assert model.steep is not None
+        runs[name] = model.run(**case.run_kwargs(None))
+    for name in ("file", "radial"):
+        np.testing.assert_allclose(runs[name].h, runs["field"].h, rtol=0, atol=1e-12)
+    assert runs["field"].balance_error.max() < 1e-8 and runs["field"].bare.any()
+    # and the CLI runs it
+    p = _write(tmp_path, text.replace("SUPPORT", supports["field"]))
+    assert main(["run", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 0
+
+
+def test_nodal_supports_that_do_not_fit_the_mesh_are_refused(tmp_path):
+    import femsand as fs
+
+    dom = fs.Domain.disk(1.0, h=0.3)
+    pts = np.column_stack((dom.mesh.p.T, np.zeros(dom.nnodes)))
+    meshio.Mesh(pts, [("triangle", dom.mesh.t.T)], point_data={"h0": pts[:, 0]}).write(
+        tmp_path / "m.vtu"
+    )
+    np.save(tmp_path / "short.npy", np.zeros(dom.nnodes - 1))
+    text = BASE.replace('shape = "disk"\nh = 0.2', 'file = "m.vtu"\nopen = "all"')
+    for sup, message in (
+        ('{field = "depth"}', "the mesh file has no point data 'depth' (it has: h0)"),
+        ('{file = "short.npy"}', f"expected one value per mesh node ({dom.nnodes})"),
+        ('{file = "none.npy"}', "[model].support.file: cannot read"),
+    ):
+        case = load_case(_write(tmp_path, text.replace("k = 1.0", f"k = 1.0\nsupport = {sup}")))
+        with pytest.raises(CaseError) as err:
+            case.make_model(case.domain())
+        assert message in str(err.value)

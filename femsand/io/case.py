@@ -11,7 +11,10 @@ was expected.  Example::
     [model]
     type = "variational"
     k = 1.0
-    support = 0.0                      # a number, {gradient = [gx, gy], offset = c}
+    support = 0.0                      # a number, {gradient = [gx, gy], offset = c},
+                                       # {center = [x, y], radius = [...], height = [...]}
+                                       # (radial profile), {field = "h0"} (point data
+                                       # of the mesh file) or {file = "h0.npy"} (nodal)
 
     [[sources]]
     type = "point"                     # point | disk | uniform | moving
@@ -43,6 +46,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from femsand.errors import InputError
 from femsand.models.variational import SOLVERS
@@ -125,13 +130,50 @@ class Case:
             out.append(src)
         return S.SourceSum(out) if out else S.NoSource()
 
-    def support(self):
+    def support(self, domain=None):
+        """The support ``h0``: a number, a function ``f(x, y)`` (a plane or a radial
+        profile) or, for ``field`` and ``file``, the nodal values on ``domain``."""
         s = self.model.get("support", 0.0)
-        if isinstance(s, dict):
-            gx, gy = s.get("gradient", (0.0, 0.0))
-            c = s.get("offset", 0.0)
-            return lambda x, y: c + gx * x + gy * y
-        return float(s)
+        if not isinstance(s, dict):
+            return float(s)
+        if "radius" in s:
+            cx, cy = s.get("center", (0.0, 0.0))
+            r, z = list(s["radius"]), list(s["height"])
+            return lambda x, y: np.interp(np.hypot(x - cx, y - cy), r, z)
+        if "field" in s or "file" in s:
+            return self._nodal_support(s, domain)
+        gx, gy = s.get("gradient", (0.0, 0.0))
+        c = s.get("offset", 0.0)
+        return lambda x, y: c + gx * x + gy * y
+
+    def _nodal_support(self, s: dict, domain) -> np.ndarray:
+        from femsand.mesh.reading import read_mesh_file
+
+        where = "[model].support." + ("field" if "field" in s else "file")
+        if "field" in s:
+            data = read_mesh_file(self._path(self.mesh["file"])).point_data
+            if s["field"] not in data:
+                have = ", ".join(sorted(data)) or "none"
+                raise CaseError(
+                    f"{where}: the mesh file has no point data {s['field']!r} (it has: {have})"
+                )
+            values = np.asarray(data[s["field"]], dtype=float)
+        else:
+            f = self._path(s["file"])
+            try:
+                values = np.asarray(np.load(f, allow_pickle=False), dtype=float)
+            except (OSError, ValueError) as exc:
+                raise CaseError(f"{where}: cannot read {f} as a .npy array ({exc})") from exc
+        if domain is not None and values.shape != (domain.nnodes,):
+            raise CaseError(
+                f"{where}: expected one value per mesh node ({domain.nnodes}), got shape "
+                f"{values.shape} (a support given per node cannot be refined)"
+            )
+        return values
+
+    def _path(self, name) -> Path:
+        f = Path(name)
+        return f if f.is_absolute() else self.path.parent / f
 
     def make_model(self, domain):
         """The model of this case on ``domain`` (a refinement study passes refined ones)."""
@@ -142,7 +184,7 @@ class Case:
             return VariationalModel(
                 domain,
                 k=m.get("k", 1.0),
-                support=self.support(),
+                support=self.support(domain),
                 source=self.source(),
                 solver=m.get("solver", "auto"),
                 tol=m.get("tol"),
@@ -156,7 +198,7 @@ class Case:
             lam=m.get("lam", 0.0),
             eps_h=m.get("eps_h", 0.0),
             eps_m=m.get("eps_m", 0.0),
-            support=self.support(),
+            support=self.support(domain),
             source=self.source(),
         )
 
@@ -215,6 +257,47 @@ def _boundary(v, where):
     raise CaseError(
         f"{where}: expected a boundary group name, a list of names, 'all' or 'rest', got {v!r}"
     )
+
+
+def _support(sup, mesh) -> None:
+    """Check ``[model].support``: a number, a plane, a radial profile, a point-data
+    field of the mesh file or a .npy file of nodal values."""
+    where = "[model].support"
+    if not isinstance(sup, dict):
+        _number(sup, where)
+        return
+    if "field" in sup or "file" in sup:
+        key = "field" if "field" in sup else "file"
+        _keys(sup, (key,), where, required=(key,))
+        if not isinstance(sup[key], str) or not sup[key]:
+            raise CaseError(f"{where}.{key}: expected a name, got {sup[key]!r}")
+        if key == "field" and "file" not in mesh:
+            raise CaseError(f"{where}.field: needs a mesh file ([mesh].file)")
+        if mesh.get("refine", 0):
+            raise CaseError(f"{where}.{key}: a support given per node cannot be refined")
+        return
+    if "radius" in sup or "height" in sup:
+        _keys(sup, ("center", "radius", "height"), where, required=("radius", "height"))
+        if "center" in sup:
+            _point(sup["center"], f"{where}.center")
+        r, z = sup["radius"], sup["height"]
+        for name, v in (("radius", r), ("height", z)):
+            if not isinstance(v, list) or not v:
+                raise CaseError(f"{where}.{name}: expected a list of numbers, got {v!r}")
+            for i, c in enumerate(v):
+                _number(c, f"{where}.{name}[{i}]")
+        if len(r) != len(z):
+            raise CaseError(
+                f"{where}: radius and height must have the same length ({len(r)} != {len(z)})"
+            )
+        if r[0] < 0 or any(b <= a for a, b in zip(r, r[1:])):
+            raise CaseError(f"{where}.radius: expected increasing distances >= 0, got {r!r}")
+        return
+    _keys(sup, ("gradient", "offset"), where)
+    if "gradient" in sup:
+        _point(sup["gradient"], f"{where}.gradient")
+    if "offset" in sup:
+        _number(sup["offset"], f"{where}.offset")
 
 
 def _keys(table, allowed, where, required=()):
@@ -303,15 +386,7 @@ def validate(raw: dict, path: Path) -> Case:
         raise CaseError(f"[model].type: expected 'variational' or 'bcre', got {mtype!r}")
     if "k" in model:
         _number(model["k"], "[model].k", positive=True)
-    sup = model.get("support", 0.0)
-    if isinstance(sup, dict):
-        _keys(sup, ("gradient", "offset"), "[model].support")
-        if "gradient" in sup:
-            _point(sup["gradient"], "[model].support.gradient")
-        if "offset" in sup:
-            _number(sup["offset"], "[model].support.offset")
-    else:
-        _number(sup, "[model].support")
+    _support(model.get("support", 0.0), mesh)
     if mtype == "variational":
         for k in ("nu", "lam", "eps_h", "eps_m"):
             if k in model:

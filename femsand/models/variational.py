@@ -614,4 +614,6 @@ class VariationalModel(EngineModel):
             "m": self._m(flux),
             "k": self.k,
         }
+        if self.steep is not None:
+            cell["covered"] = self.covered().astype(float)
         return point, cell
