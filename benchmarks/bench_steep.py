@@ -7,12 +7,19 @@ Two supports on the unit disk, k = 1, a unit point source at the centre, 10 step
 * ``hill``: the conical hill ``h0 = 2 (0.4 - r)^+`` with the source on its apex (the
   grains run down the bare face and pile at its foot).
 
-Each is run with its passes on the active region (``region="auto"``, the default) and
-on the whole mesh, side by side with the flat support ``h0 = 0`` (the present VI, with
-the default active region and on the whole mesh), same mesh, source and steps, in the
-same process with one BLAS thread.  Reported: interior-point iterations per step,
-passes of the bare-set fixed point per step, the mean share of the free nodes the
-passes solved for, seconds per step and the ratios to the flat VI (default region).
+Each runs in three variants of the general model, side by side with the flat support
+``h0 = 0`` (the present VI, with the default active region and on the whole mesh), same
+mesh, source and steps, in the same process with one BLAS thread:
+
+* ``default``: passes on the active region with the local prediction of the covered
+  set (``cover_prediction = 2`` layers, local solves to 1e-6);
+* ``no predict``: passes on the active region, one pass per update of the bare set;
+* ``whole``: no prediction, every pass on the whole mesh (``region="whole"``).
+
+Reported: interior-point iterations per step (the local solves of the prediction
+included), passes of the bare-set fixed point per step, the mean share of the free
+nodes the passes solved for, seconds per step, its ratio to the flat VI (default
+region, and whole mesh) and the largest balance error.
 
     python benchmarks/bench_steep.py --h 0.05 0.03 0.02
 """
@@ -34,10 +41,19 @@ SUPPORTS = {
 }
 
 
-def one(dom, support, t_end, steps, region="auto"):
+VARIANTS = {
+    "default": dict(),
+    "no predict": dict(cover_prediction=0),
+    "whole": dict(cover_prediction=0, region="whole"),
+}
+
+
+def one(dom, support, t_end, steps, region="auto", cover_prediction=None):
     model = fs.VariationalModel(
         dom, k=1.0, support=support, source=fs.PointSource((0, 0), 1.0), region=region
     )
+    if cover_prediction is not None:
+        model.cover_prediction = cover_prediction
     t0 = time.perf_counter()
     res = model.run(t_end=t_end, dt=t_end / steps)
     wall = time.perf_counter() - t0
@@ -53,29 +69,31 @@ def main() -> None:
         pools = [(p["internal_api"], p["num_threads"]) for p in threadpool_info()]
         print(f"BLAS thread pools: {pools}")
         print(
-            f"{'case':>5} {'triangles':>9} {'it/step':>8} {'passes':>7} {'max':>4} "
-            f"{'region':>6} {'s/step':>8} {'whole it':>8} {'whole s':>8} {'flat s/step':>11} "
-            f"{'flat whole':>10} {'ratio':>6} {'whole ratio':>11} {'balance':>8}"
+            f"{'case':>5} {'triangles':>9} {'variant':>10} {'it/step':>8} {'passes':>7} "
+            f"{'max':>4} {'region':>6} {'s/step':>8} {'flat s/step':>11} {'ratio':>6} "
+            f"{'flat whole':>10} {'ratio':>6} {'balance':>8}"
         )
         for h in args.h:
             dom = fs.Domain.disk(1.0, h=h, points=[(0.0, 0.0)])
             for case in ("pit", "hill"):
                 support, t_end = SUPPORTS[case]
-                res, _ = one(dom, support, t_end, args.steps)
-                sw, _ = one(dom, support, t_end, args.steps, region="whole")
+                runs = {
+                    name: one(dom, support, t_end, args.steps, **kw)[0]
+                    for name, kw in VARIANTS.items()
+                }
                 flat, _ = one(dom, 0.0, t_end, args.steps)
                 whole, _ = one(dom, 0.0, t_end, args.steps, region="whole")
-                s, f = res.step_seconds.mean(), flat.step_seconds.mean()
-                balance = max(res.balance_error.max(), sw.balance_error.max())
-                print(
-                    f"{case:>5} {dom.ntriangles:>9} {res.iterations.mean():>8.1f} "
-                    f"{res.cover_passes.mean():>7.2f} {int(res.cover_passes.max()):>4} "
-                    f"{res.region_fraction.mean():>6.2f} {s:>8.3f} {sw.iterations.mean():>8.1f} "
-                    f"{sw.step_seconds.mean():>8.3f} {f:>11.3f} "
-                    f"{whole.step_seconds.mean():>10.3f} {s / f:>6.2f} "
-                    f"{sw.step_seconds.mean() / f:>11.2f} {balance:>8.1e}",
-                    flush=True,
-                )
+                f, fw = flat.step_seconds.mean(), whole.step_seconds.mean()
+                for name, res in runs.items():
+                    s = res.step_seconds.mean()
+                    print(
+                        f"{case:>5} {dom.ntriangles:>9} {name:>10} "
+                        f"{res.iterations.mean():>8.1f} {res.cover_passes.mean():>7.2f} "
+                        f"{int(res.cover_passes.max()):>4} {res.region_fraction.mean():>6.2f} "
+                        f"{s:>8.3f} {f:>11.3f} {s / f:>6.2f} {fw:>10.3f} {s / fw:>6.2f} "
+                        f"{res.balance_error.max():>8.1e}",
+                        flush=True,
+                    )
 
 
 if __name__ == "__main__":

@@ -235,3 +235,24 @@ def test_passes_on_the_active_region_give_the_whole_mesh_answer():
     np.testing.assert_array_equal(auto.cover_passes, whole.cover_passes)
     assert auto.region_fraction.max() < 0.5 and np.all(whole.region_fraction == 1.0)
     _check(auto, model)
+
+
+def test_the_predicted_cover_saves_passes_and_keeps_the_answer():
+    # the local solves around newly covered nodes predict the pile's climb along its
+    # contact line; every step still ends on a fixed point of the bare-set update
+    dom = fs.Domain.disk(1.0, h=0.05, points=[(0.0, 0.0)])
+    x, y = dom.mesh.p
+    exact = analytic.hill(x, y, 0.2, S_HILL, R_HILL) - _hill(x, y)
+    runs = {}
+    for layers in (2, 0):
+        model = fs.VariationalModel(dom, k=K, support=_hill, source=fs.PointSource((0, 0), 1.0))
+        model.cover_prediction = layers
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            runs[layers] = (model, model.run(t_end=0.2, dt=0.05))
+        _check(runs[layers][1], model)
+    pred, plain = runs[2][1], runs[0][1]
+    # measured: 9 passes against 19 in the 4 steps, L2 errors 2.54 % and 2.55 %
+    assert pred.cover_passes.sum() <= 0.6 * plain.cover_passes.sum()
+    e_pred, e_plain = _l2_rel(dom, pred, exact), _l2_rel(dom, plain, exact)
+    assert e_pred <= e_plain * (1 + 1e-2) and e_pred < 0.03

@@ -43,6 +43,11 @@ step's:
   slope ``<= k``);
 * a node that is not bare and ends below its support by more than ``eps`` becomes
   bare, and stays bare for the rest of the step (so that no node flips back and forth);
+* where a pass covered nodes, local solves on a few layers of triangles around them
+  (the rest of the surface held) predict the nodes the covered ones let the pile reach
+  in turn along its contact line, which would otherwise take a pass each
+  (:func:`femsand.models.steep_step.predict_cover`); the next pass checks the
+  prediction on the whole problem;
 * the step is repeated while the bare set changes or the absorbed volumes differ from
   the ones routed at the start of the pass (both converge in one or two passes on the
   tested cases).  A bare set seen before in the same step is a cycle: it is reported

@@ -52,6 +52,13 @@ def kind_problem(model, bare: np.ndarray, region_mask: np.ndarray | None = None)
     hit = model._kind_cache.get("key")
     if hit == key:
         return model._kind_cache["value"]
+    value = _build(model, bare, region_mask)
+    model._kind_cache = {"key": key, "value": value}
+    return value
+
+
+def _build(model, bare: np.ndarray, region_mask: np.ndarray | None):
+    """:func:`kind_problem` without the cache."""
     S, M, mesh = model.space, model.M, model.space.mesh
     held_mask = model._open_mask | bare
     free_mask = ~held_mask if region_mask is None else ~held_mask & region_mask
@@ -74,9 +81,7 @@ def kind_problem(model, bare: np.ndarray, region_mask: np.ndarray | None = None)
         k=kk[tris],
         coords=S.mesh.p[:, f].T,
     )
-    value = (problem, f, held, tris, Mf[:, held].tocsr(), ~has_bare, GxD, GyD)
-    model._kind_cache = {"key": key, "value": value}
-    return value
+    return (problem, f, held, tris, Mf[:, held].tocsr(), ~has_bare, GxD, GyD)
 
 
 def active_region(model, bare: np.ndarray, seed: np.ndarray, vol: float, halo: float):
@@ -141,6 +146,60 @@ def thickness_eps(model, h: np.ndarray) -> float:
     mesh cell's worth of sand on the tested meshes."""
     scale = max(float(np.ptp(model.h0)), float(np.max(h - model.h0)), 1e-300)
     return 1e-6 * scale
+
+
+def predict_cover(model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, absorbed, rounds=6):
+    r"""The bare set after a pass, with the nodes the next passes would cover predicted
+    by local solves; returns ``(bare set, iterations, linear solves)``.
+
+    A pile climbs a bare face along its contact line a node at a time: a node the pass
+    covers holds the sand that ran over it before, and the pile it makes there reaches
+    its neighbours on the contact line, which the next pass covers (on the steep hill at
+    h = 0.03: 58, 18, 8, 2, 0 nodes in five passes of one step).  Here the projection
+    of the step (the same :math:`\min 	frac12 \|arphi - h^n\|_M^2 - (\ell, arphi)`,
+    ``ell`` the step's load with the absorbed volumes routed for the new bare set) is
+    solved on a patch of ``model.cover_prediction`` layers of triangles around the
+    nodes just covered, every other node held at the pass's surface ``h_cur`` (or at
+    ``h0`` when bare), and :func:`~femsand.models.steep.cover_update` is applied to its
+    surface; nodes it covers are taken (the sinks it would add are not), up to
+    ``rounds`` times.  The local surface is a prediction only, solved to
+    ``model.cover_prediction_tol``: the next pass solves the whole problem with the
+    predicted bare set at the model's tolerance and its update may undo what was
+    predicted (a covered node left below its support becomes bare, as always).
+    """
+    ss, M, mesh = model.steep, model.M, model.space.mesh
+    changed = bare & ~new_bare
+    iters = solves = 0
+    for _ in range(rounds):
+        delivered, _, _ = ss.route(new_bare, absorbed)
+        load = np.where(new_bare, 0.0, dt * F + carry) + delivered
+        held_mask = model._open_mask | new_bare
+        patch = region._layers(mesh.t, changed, model.cover_prediction) & ~held_mask
+        if not patch.any():
+            break
+        problem, f, held, tris, MfD, covered, GxD, GyD = _build(model, new_bare, patch)
+        hD = np.where(held_mask[held], model.h0[held], h_cur[held])
+        b = M[f] @ h + load[f] - MfD @ hD
+        problem = dataclasses.replace(problem, b=b, c=np.column_stack((GxD @ hD, GyD @ hD)))
+        try:
+            sol = model._solve(problem, None, tol=max(model.tol, model.cover_prediction_tol))
+        except ConvergenceError:
+            break
+        iters += sol.iterations
+        solves += sol.linear_solves
+        h_loc = h_cur.copy()
+        h_loc[held_mask] = model.h0[held_mask]
+        h_loc[f] = sol.x
+        more = (
+            cover_update(ss, model._k_node, new_bare, frozen.copy(), h_loc, model.h0, eps)
+            & new_bare
+        )
+        changed = new_bare & ~more
+        if not changed.any():
+            break
+        new_bare = more
+        h_cur = h_loc
+    return new_bare, iters, solves
 
 
 def step_steep(model, h, F, dt, warm):
@@ -263,6 +322,13 @@ def step_steep(model, h, F, dt, warm):
             ss, model._k_node, bare, frozen, h_new, model.h0, eps, got, 1e-6 * scale
         )
         new_bare = squeeze(model, new_bare, frozen)
+        if model.cover_prediction and (bare & ~new_bare).any():
+            nxt = np.where(new_bare, np.maximum(got + carry, 0.0), 0.0)
+            new_bare, li, ls = predict_cover(
+                model, h, h_new, F, dt, carry, bare, new_bare, frozen, eps, nxt
+            )
+            iters += li
+            solves += ls
         same = np.array_equal(new_bare, bare)
         # the solvers' own noise in the reactions sets a floor (relative to the
         # volume under the surface): a step that moves nothing stops at once

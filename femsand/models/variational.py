@@ -252,6 +252,12 @@ class VariationalModel(EngineModel):
     #: nodes that share triangles is not unique (nor is the multiplier), so this
     #: cannot be much tighter than the solver's accuracy in the multiplier.
     transit_tol = 1e-3
+    #: Layers of triangles around the nodes a pass of the bare-set fixed point covered
+    #: on which local solves predict the nodes the next pass would cover
+    #: (:func:`femsand.models.steep_step.predict_cover`; 0 switches it off), and the
+    #: solver tolerance of those local solves (a prediction, checked by the next pass).
+    cover_prediction = 2
+    cover_prediction_tol = 1e-6
 
     def check_configuration(self, cfg: Configuration, when: str = "") -> None:
         """Every configuration is admissible: a support steeper than its ``k`` takes
@@ -318,8 +324,12 @@ class VariationalModel(EngineModel):
             self._step_load = ((t0, t1), self.source.step_load(self.space, t0, t1))
         return self._step_load[1]
 
-    def _solve(self, problem: ProjectionProblem, warm: dict | None) -> ProjectionSolution:
-        return BACKENDS[self.solver](problem, tol=self.tol, warm=warm, **self.solver_options)
+    def _solve(
+        self, problem: ProjectionProblem, warm: dict | None, tol: float | None = None
+    ) -> ProjectionSolution:
+        return BACKENDS[self.solver](
+            problem, tol=self.tol if tol is None else tol, warm=warm, **self.solver_options
+        )
 
     def step(
         self, h: np.ndarray, t: float, dt: float, warm: dict | None = None
