@@ -53,7 +53,7 @@ def kind_problem(model, bare: np.ndarray, region_mask: np.ndarray | None = None)
     if hit == key:
         return model._kind_cache["value"]
     value = _build(model, bare, region_mask)
-    model._kind_cache = {"key": key, "value": value}
+    model._kind_cache.update(key=key, value=value)
     return value
 
 
@@ -114,16 +114,30 @@ def relaxed(model, bare: np.ndarray) -> np.ndarray:
     """Triangles bounded by ``max(k, |grad h0|)`` instead of ``k``: those with a bare
     node, and those with an edge between two held nodes (bare or on the open
     boundary) steeper than ``k``, which no bound ``k`` could meet."""
-    mesh, h0 = model.space.mesh, model.h0
-    p, t = mesh.p, mesh.t
+    t = model.space.mesh.t
     held = model._open_mask | bare
     out = bare[t].any(axis=0)
+    for (a, b), steep_edge in zip(((0, 1), (1, 2), (2, 0)), _steep_edges(model)):
+        out |= held[t[a]] & held[t[b]] & steep_edge
+    return out
+
+
+def _steep_edges(model) -> tuple:
+    """For each local edge of the triangles, whether the support rises along it by
+    more than ``k`` times its length (computed once per configuration)."""
+    cached = model._kind_cache.get("steep_edges")
+    if cached is not None:
+        return cached
+    mesh, h0 = model.space.mesh, model.h0
+    p, t = mesh.p, mesh.t
+    out = []
     for a, b in ((0, 1), (1, 2), (2, 0)):
         ia, ib = t[a], t[b]
         rise = np.abs(h0[ia] - h0[ib])
         run = np.hypot(*(p[:, ia] - p[:, ib]))
-        out |= held[ia] & held[ib] & (rise > model.k * run)
-    return out
+        out.append(rise > model.k * run)
+    model._kind_cache["steep_edges"] = tuple(out)
+    return model._kind_cache["steep_edges"]
 
 
 def squeeze(model, bare: np.ndarray, frozen: np.ndarray) -> np.ndarray:
@@ -230,6 +244,7 @@ def step_steep(model, h, F, dt, warm):
         got_region = active_region(model, bare, seed, vol_scale, model._halo)
         if got_region is not None:
             reg_mask, delta = got_region
+    predicting = model.cover_prediction > 0
     for npass in range(1, model.max_cover_passes + 1):
         delivered, carried, _ = ss.route(bare, absorbed)
         load = np.where(bare, 0.0, dt * F + carry) + delivered  # volumes of the step
@@ -322,13 +337,17 @@ def step_steep(model, h, F, dt, warm):
             ss, model._k_node, bare, frozen, h_new, model.h0, eps, got, 1e-6 * scale
         )
         new_bare = squeeze(model, new_bare, frozen)
-        if model.cover_prediction and (bare & ~new_bare).any():
+        if predicting and (bare & ~new_bare).any():
             nxt = np.where(new_bare, np.maximum(got + carry, 0.0), 0.0)
-            new_bare, li, ls = predict_cover(
+            predicted, li, ls = predict_cover(
                 model, h, h_new, F, dt, carry, bare, new_bare, frozen, eps, nxt
             )
             iters += li
             solves += ls
+            # a prediction that covers nothing more is not tried again in this step
+            # (a pile rising in a pit covers its walls by volume, not along its rim)
+            predicting = not np.array_equal(predicted, new_bare)
+            new_bare = predicted
         same = np.array_equal(new_bare, bare)
         # the solvers' own noise in the reactions sets a floor (relative to the
         # volume under the surface): a step that moves nothing stops at once
