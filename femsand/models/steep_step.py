@@ -34,7 +34,15 @@ from femsand.models import region
 from femsand.models.steep import cover_update
 from femsand.solvers.projection import ProjectionProblem
 
-__all__ = ["step_steep", "kind_problem", "relaxed", "squeeze", "thickness_eps"]
+__all__ = [
+    "step_steep",
+    "kind_problem",
+    "active_region",
+    "predict_cover",
+    "relaxed",
+    "squeeze",
+    "thickness_eps",
+]
 
 
 def kind_problem(model, bare: np.ndarray, region_mask: np.ndarray | None = None):
