@@ -148,8 +148,9 @@ class VariationalModel(EngineModel):
     support : float, array (N,) or callable f(x, y)
         Support surface ``h0`` (nodal), finite.  Where it is steeper than ``k`` the
         general model applies (:mod:`femsand.models.steep`): ``h >= h0``, the slope
-        bounded by ``k`` where sand lies, grains running down bare steep faces; each
-        step is then solved on the whole mesh.  Supports with ``|grad h0| <= k``
+        bounded by ``k`` where sand lies, grains running down bare steep faces; the
+        passes of each step are then solved on the active region too (``region``),
+        with every node that may be bare in it.  Supports with ``|grad h0| <= k``
         give the convex variational inequality, unchanged.
     source : Source, callable w(x, y, t), float or list, optional
         Source intensity ``w >= 0`` (see :func:`femsand.inputs.sources.as_source`).
@@ -251,6 +252,12 @@ class VariationalModel(EngineModel):
     #: nodes that share triangles is not unique (nor is the multiplier), so this
     #: cannot be much tighter than the solver's accuracy in the multiplier.
     transit_tol = 1e-3
+    #: Layers of triangles around the nodes a pass of the bare-set fixed point covered
+    #: on which local solves predict the nodes the next pass would cover
+    #: (:func:`femsand.models.steep_step.predict_cover`; 0 switches it off), and the
+    #: solver tolerance of those local solves (a prediction, checked by the next pass).
+    cover_prediction = 2
+    cover_prediction_tol = 1e-6
 
     def check_configuration(self, cfg: Configuration, when: str = "") -> None:
         """Every configuration is admissible: a support steeper than its ``k`` takes
@@ -317,8 +324,12 @@ class VariationalModel(EngineModel):
             self._step_load = ((t0, t1), self.source.step_load(self.space, t0, t1))
         return self._step_load[1]
 
-    def _solve(self, problem: ProjectionProblem, warm: dict | None) -> ProjectionSolution:
-        return BACKENDS[self.solver](problem, tol=self.tol, warm=warm, **self.solver_options)
+    def _solve(
+        self, problem: ProjectionProblem, warm: dict | None, tol: float | None = None
+    ) -> ProjectionSolution:
+        return BACKENDS[self.solver](
+            problem, tol=self.tol if tol is None else tol, warm=warm, **self.solver_options
+        )
 
     def step(
         self, h: np.ndarray, t: float, dt: float, warm: dict | None = None
@@ -613,4 +624,6 @@ class VariationalModel(EngineModel):
             "m": self._m(flux),
             "k": self.k,
         }
+        if self.steep is not None:
+            cell["covered"] = self.covered().astype(float)
         return point, cell
