@@ -105,9 +105,9 @@ def test_ipm_warm_start_from_a_stored_iterate(disk_open):
     # the default warm start: the most advanced stored iterate that fits the new step
     cold = solve_ipm(disk_open)  # nothing to start from: cold, and stores its iterates
     assert np.isnan(cold.residuals["warm_level"])
-    assert list(cold.state["warm_levels"]) == [1e-2, 1e-3]
+    assert list(cold.state["warm_levels"]) == [1e-2, 1e-3, 3e-4]
     same = solve_ipm(disk_open, warm=cold)  # the same problem: the deepest level fits
-    assert same.residuals["warm_level"] == 1e-3
+    assert same.residuals["warm_level"] == 3e-4
     assert same.iterations < cold.iterations
     assert np.max(np.abs(same.x - cold.x)) <= 1e-6 * np.max(np.abs(cold.x))
     # a step whose load changed by 20 %: neither a stored iterate nor the shifted solution

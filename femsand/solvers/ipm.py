@@ -232,7 +232,7 @@ def solve_ipm(
     correctors: int = 2,
     centrality: int = 0,
     warm_start: bool | str = "iterate",
-    warm_levels: tuple = (1e-2, 1e-3),
+    warm_levels: tuple = (1e-2, 1e-3, 3e-4),
     warm_kappa: float = 3.0,
     warm_shift: float = 1e-2,
     warm_shift_max: float = 0.1,
@@ -301,10 +301,15 @@ def solve_ipm(
     warm_levels : tuple of float, optional
         Relative gaps at which the iterate is stored for the next solve: the first iterate
         whose relative gap and residuals are all below each level (one copy of ``x`` and
-        ``z`` per level: 30 MB on 1M triangles).  On the bin and disc growth runs the
-        next steps started from the 1e-2 and 1e-3 iterates, never from a 1e-4 one;
-        single-precision copies cost a 16k-triangle bin run 1.6 iterations per step
-        (nearly degenerate cones no longer pass the interior test).
+        ``z`` per level: 30 MB on 1M triangles).  On the 20-step walled-bin runs the
+        3e-4 iterate starts the late steps, once the pile changes by less than about
+        1e-3 per step: iterations per step 14.9 -> 14.8 / 19.4 -> 18.4 / 31.5 -> 29.6
+        at 4k / 16k / 65k triangles against ``(1e-2, 1e-3)``; levels of 1e-1 and 3e-2
+        made poor starts (51 iterations on a 16k-triangle step the cold start takes in
+        24), 1e-4 never passed the ``warm_kappa`` test; the disc, started from shifted
+        solutions, is unchanged.  Single-precision copies cost a 16k-triangle bin run
+        1.6 iterations per step (nearly degenerate cones no longer pass the interior
+        test).
     warm_kappa : float, optional
         A stored iterate of level ``L`` is a start if its dual residual for the new problem
         is below ``warm_kappa * L``.
