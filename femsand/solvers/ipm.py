@@ -303,7 +303,7 @@ def solve_ipm(
         whose relative gap and residuals are all below each level (one copy of ``x`` and
         ``z`` per level: 30 MB on 1M triangles).  On the 20-step walled-bin runs the
         3e-4 iterate starts the late steps, once the pile changes by less than about
-        1e-3 per step: iterations per step 14.9 -> 14.8 / 19.4 -> 18.4 / 31.5 -> 29.6
+        1e-3 per step: iterations per step 14.9 -> 14.8 / 19.4 -> 18.4 / 31.6 -> 29.6
         at 4k / 16k / 65k triangles against ``(1e-2, 1e-3)``; levels of 1e-1 and 3e-2
         made poor starts (51 iterations on a 16k-triangle step the cold start takes in
         24), 1e-4 never passed the ``warm_kappa`` test; the disc, started from shifted
