@@ -78,7 +78,9 @@ def blocking_solve(problem):
     max_step = cones.NTScaling.max_step
 
     def recording(self, *ds):
-        il, l0, lx, ly, ql = self._unit_lambda()
+        il = 1.0 / self.lnrm
+        l0, lx, ly = self.lam[0] * il, self.lam[1] * il, self.lam[2] * il
+        ql = 1.0 / (1.0 + l0)
         worst = None
         for d in ds:
             dd = lx * d[1] + ly * d[2]

@@ -59,8 +59,11 @@ class NTScaling:
 
     def __init__(self, s, z):
         T = s.shape[1]
-        self.wx, self.wy, self.w0, self.q = (np.empty(T) for _ in range(4))
-        self.eta, self.ieta, self.lnrm = np.empty(T), np.empty(T), np.empty(T)
+        # per cone: w_1 = (wx, wy), w0, 1 / eta and sqrt(lambda^T J lambda); eta and
+        # 1 / (1 + w0) are recomputed block by block where needed (on 1M triangles every
+        # stored per-triangle array costs 9 MB)
+        self.wx, self.wy, self.w0 = np.empty(T), np.empty(T), np.empty(T)
+        self.ieta, self.lnrm = np.empty(T), np.empty(T)
         for b in blocks(T):
             sb, zb = s[:, b], z[:, b]
             ns, nz = jnorm(sb), jnorm(zb)
@@ -83,33 +86,32 @@ class NTScaling:
             w0 += wy * wy
             w0 += 1.0
             np.sqrt(w0, out=w0)
-            np.add(w0, 1.0, out=self.q[b])
-            np.reciprocal(self.q[b], out=self.q[b])
-            np.divide(ns, nz, out=self.eta[b])
-            np.sqrt(self.eta[b], out=self.eta[b])
-            np.reciprocal(self.eta[b], out=self.ieta[b])
+            ieta = self.ieta[b]
+            np.divide(nz, ns, out=ieta)
+            np.sqrt(ieta, out=ieta)
             ns *= nz
             np.sqrt(ns, out=self.lnrm[b])  # sqrt(lambda^T J lambda)
         self.lam = self.w(z)  # lambda = W z = W^-1 s
-        self._unit = None
 
-    def _apply(self, v, sign, scale):
-        """``W v`` (sign +1, scale eta) or ``W^-1 v`` (sign -1, scale 1/eta): the inverse
-        of the NT scaling is the same matrix with ``w1 -> -w1`` and ``eta -> 1/eta``."""
+    def _apply(self, v, sign):
+        """``W v`` (sign +1) or ``W^-1 v`` (sign -1): the inverse of the NT scaling is
+        the same matrix with ``w1 -> -w1`` and ``eta -> 1/eta``."""
         out = np.empty_like(v)
         for b in blocks(v.shape[1]):
-            wx, wy, sc = self.wx[b], self.wy[b], scale[b]
+            wx, wy, w0 = self.wx[b], self.wy[b], self.w0[b]
+            sc = self.ieta[b] if sign < 0 else 1.0 / self.ieta[b]
             v0, v1, v2 = v[0, b], v[1, b], v[2, b]
             o0, o1, o2 = out[0, b], out[1, b], out[2, b]
             d = wx * v1
             d += wy * v2
             if sign < 0:
                 np.negative(d, out=d)
-            t = d * self.q[b]
+            t = w0 + 1.0
+            np.divide(d, t, out=t)
             t += v0
             if sign < 0:
                 np.negative(t, out=t)
-            np.multiply(self.w0[b], v0, out=o0)
+            np.multiply(w0, v0, out=o0)
             o0 += d
             o0 *= sc
             np.multiply(t, wx, out=o1)
@@ -121,10 +123,12 @@ class NTScaling:
         return out
 
     def w(self, v):
-        return self._apply(v, 1, self.eta)
+        """``W v``."""
+        return self._apply(v, 1)
 
     def winv(self, v):
-        return self._apply(v, -1, self.ieta)
+        """``W^-1 v``."""
+        return self._apply(v, -1)
 
     def winv2(self, v):
         """W^-2 v = eta^-2 (2 (Jw)(Jw)^T - J) v."""
@@ -149,43 +153,35 @@ class NTScaling:
             o2 *= e2
         return out
 
-    def _unit_lambda(self):
-        """lambda normalised to the unit hyperboloid and ``1 / (1 + l0)``, computed at the
-        first step-length computation of an iteration and kept for the others."""
-        if self._unit is None:
-            il = 1.0 / self.lnrm
-            l0, lx, ly = self.lam[0] * il, self.lam[1] * il, self.lam[2] * il
-            ql = 1.0 + l0
-            np.reciprocal(ql, out=ql)
-            self._unit = (il, l0, lx, ly, ql)
-        return self._unit
-
     def max_step(self, *ds):
         """Largest alpha with lambda + alpha d in every cone, for each d (inf if none)."""
-        il, l0, lx, ly, ql = self._unit_lambda()
         m = 0.0
-        for b in blocks(il.size):
-            ilb, l0b, lxb, lyb, qlb = il[b], l0[b], lx[b], ly[b], ql[b]
+        for b in blocks(self.lnrm.size):
+            # lambda normalised to the unit hyperboloid
+            il = 1.0 / self.lnrm[b]
+            l0, lx, ly = self.lam[0, b] * il, self.lam[1, b] * il, self.lam[2, b] * il
+            ql = l0 + 1.0
+            np.reciprocal(ql, out=ql)
             for d in ds:
                 # Lorentz boost taking lambda/|lambda|_J to e applied to d: e + alpha rho
                 # must stay in the cone, i.e. alpha (|rho_1| - rho_0) <= 1
                 d0, d1, d2 = d[0, b], d[1, b], d[2, b]
-                dd = lxb * d1
-                dd += lyb * d2
-                rho0 = l0b * d0
+                dd = lx * d1
+                dd += ly * d2
+                rho0 = l0 * d0
                 rho0 -= dd
-                dd *= qlb
+                dd *= ql
                 dd -= d0
-                r1 = dd * lxb
+                r1 = dd * lx
                 r1 += d1
-                dd *= lyb
+                dd *= ly
                 dd += d2
                 r1 *= r1
                 dd *= dd
                 r1 += dd
                 np.sqrt(r1, out=r1)
                 r1 -= rho0
-                r1 *= ilb
+                r1 *= il
                 m = max(m, float(r1.max(initial=0.0)))
         return 1.0 / m if m > 0 else np.inf
 

@@ -100,7 +100,8 @@ class HAssembler:
     """Assemble ``H = M + sum_T G_T^T B_T G_T`` (B_T symmetric 2x2) into a fixed pattern.
 
     The pattern (lower triangle for CHOLMOD, full otherwise) is computed once; each
-    assembly is one sparse mat-vec ``data = S @ [B00; B01; B11] + M_data``.
+    assembly is three sparse mat-vecs ``data = M_data + S00 B00 + S01 B01 + S11 B11``
+    (the scatter matrices share their index array).
     """
 
     def __init__(self, problem: ProjectionProblem, lower: bool):
@@ -147,8 +148,13 @@ class HAssembler:
         inv_loc = np.searchsorted(ukeys, keys).astype(idx_dtype)
         del keys
         inv_m = np.searchsorted(ukeys, mkeys)
-        indptr = np.arange(3 * T + 1, dtype=idx_dtype) * npairs
-        self.S = sp.csc_matrix((data, np.tile(inv_loc, 3), indptr), shape=(nnz, 3 * T))
+        # one scatter matrix per block entry (B00, B01, B11), all three sharing one index
+        # array (on 1M triangles a tiled copy of it cost 52 MB more)
+        indptr = np.arange(T + 1, dtype=idx_dtype) * npairs
+        self.S = tuple(
+            sp.csc_matrix((data[i * ne : (i + 1) * ne], inv_loc, indptr), shape=(nnz, T))
+            for i in range(3)
+        )
         del inv_loc
         self.m_data = np.bincount(inv_m, weights=mv, minlength=nnz)
         rows = (ukeys % n).astype(np.int32)
@@ -160,7 +166,10 @@ class HAssembler:
         self.T = T
 
     def assemble(self, b00, b01, b11):
-        self.H.data[:] = self.S @ np.concatenate((b00, b01, b11)) + self.m_data
+        out = self.H.data
+        np.copyto(out, self.m_data)
+        for S, b in zip(self.S, (b00, b01, b11)):
+            out += S @ b
         return self.H
 
 
