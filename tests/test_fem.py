@@ -57,3 +57,35 @@ def test_mass_integrates_linear_functions_exactly(space):
     assert abs(u @ space.M @ v - exact) <= 1e-12 * abs(exact)
     assert abs(one @ space.M @ one - space.area.sum()) <= 1e-12
     assert np.allclose(space.M @ one, space.node_volumes(), rtol=1e-12)
+
+
+def test_locate_points_inside_outside_and_on_the_boundary_like_a_brute_force_search():
+    from femsand.mesh.p1 import locate_points
+    from femsand.mesh.shapes import quarter_disk
+
+    mesh = quarter_disk(1.0, 0.1, h_center=0.02, r_center=0.1).mesh
+    p, t = mesh.p, mesh.t
+    rng = np.random.default_rng(5)
+    # a disc around the corner (three quarters outside), a box around the mesh, nodes
+    ang, rad = rng.uniform(0, 2 * np.pi, 400), 0.08 * np.sqrt(rng.random(400))
+    xy = np.vstack(
+        [
+            np.column_stack((rad * np.cos(ang), rad * np.sin(ang))),
+            rng.uniform(-0.2, 1.2, (300, 2)),
+            p.T,
+        ]
+    )
+    tri, bary = locate_points(mesh, xy)
+    a, d1, d2 = p[:, t[0]], p[:, t[1]] - p[:, t[0]], p[:, t[2]] - p[:, t[0]]
+    r = xy.T[:, :, None] - a[:, None, :]  # (2, P, T)
+    det = d1[0] * d2[1] - d1[1] * d2[0]
+    l1 = (r[0] * d2[1] - r[1] * d2[0]) / det
+    l2 = (d1[0] * r[1] - d1[1] * r[0]) / det
+    inside = (l1 >= -1e-12) & (l2 >= -1e-12) & (1 - l1 - l2 >= -1e-12)  # (P, T)
+    assert np.array_equal(tri >= 0, inside.any(axis=1))
+    assert 100 < (tri < 0).sum() < 600
+    ok = tri >= 0
+    assert inside[np.flatnonzero(ok), tri[ok]].all() and (bary[ok] >= -1e-12).all()
+    np.testing.assert_allclose(
+        np.einsum("pi,dpi->pd", bary[ok], p[:, t[:, tri[ok]].T]), xy[ok], atol=1e-14
+    )

@@ -155,10 +155,14 @@ def locate_points(mesh: MeshTri, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray
     """
     xy = np.atleast_2d(np.asarray(xy, dtype=float))
     p, t = mesh.p, mesh.t
-    tree = getattr(mesh, "_femsand_centroid_tree", None)
-    if tree is None:  # built once per mesh: moving sources locate every step
-        tree = cKDTree(p[:, t].mean(axis=1).T)
-        object.__setattr__(mesh, "_femsand_centroid_tree", tree)
+    located = getattr(mesh, "_femsand_centroid_tree", None)
+    if located is None:  # built once per mesh: moving sources locate every step
+        c = p[:, t].mean(axis=1)  # (2, T) centroids
+        # no point of a triangle is farther from its centroid than its farthest vertex
+        reach = float(np.sqrt(((p[:, t] - c[:, None, :]) ** 2).sum(axis=0)).max())
+        located = (cKDTree(c.T), reach)
+        object.__setattr__(mesh, "_femsand_centroid_tree", located)
+    tree, reach = located
     ntri = t.shape[1]
     tri = np.full(len(xy), -1, dtype=np.int64)
     bary = np.zeros((len(xy), 3))
@@ -175,7 +179,7 @@ def locate_points(mesh: MeshTri, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray
         return np.stack((1.0 - l1 - l2, l1, l2), axis=-1)
 
     nnear = min(12, ntri)
-    _, cand = tree.query(xy, k=nnear)
+    dist, cand = tree.query(xy, k=nnear)
     # the tree reports ntri for neighbours it could not find (distances overflowing to
     # inf far from the mesh); any real triangle then fails the inside test below
     cand = np.minimum(cand.reshape(len(xy), nnear), ntri - 1)
@@ -186,11 +190,25 @@ def locate_points(mesh: MeshTri, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray
     idx = np.nonzero(found)[0]
     tri[idx] = cand[idx, first[idx]]
     bary[idx] = lam[first[idx], idx]
-    # rare points (sliver neighbourhoods, boundary): search all triangles in chunks
-    for i in np.nonzero(~found)[0]:
-        lam_all = barycentric(np.arange(ntri), xy[i][None, :])
-        ok = np.nonzero((lam_all >= -tol).all(axis=-1))[0]
-        if ok.size:
-            tri[i] = ok[0]
-            bary[i] = lam_all[ok[0]]
+    # the rest (sliver neighbourhoods, points outside or on the boundary): every
+    # triangle whose centroid is within ``reach`` of the point, the first one (lowest
+    # index) containing it; in chunks of points to bound the candidate lists.  Points
+    # farther than ``reach`` from every centroid are outside.
+    near0 = np.reshape(dist, (len(xy), nnear))[:, 0]
+    rest = np.nonzero(~found & (near0 <= reach * (1.0 + 1e-9)))[0]
+    for chunk in np.array_split(rest, max(1, -(-rest.size // 256))):
+        near = tree.query_ball_point(xy[chunk], r=reach * (1.0 + 1e-9) + 1e-300)
+        count = np.fromiter((len(c) for c in near), dtype=np.int64, count=chunk.size)
+        if not count.any():
+            continue
+        cand = np.concatenate([np.asarray(c, dtype=np.int64) for c in near])
+        owner = np.repeat(np.arange(chunk.size), count)
+        lam = barycentric(cand, xy[chunk][owner])  # (C, 3)
+        ok = (lam >= -tol).all(axis=-1)
+        best = np.full(chunk.size, ntri, dtype=np.int64)
+        np.minimum.at(best, owner[ok], cand[ok])
+        hit = best < ntri
+        tri[chunk[hit]] = best[hit]
+        sel = ok & (cand == best[owner])
+        bary[chunk[owner[sel]]] = lam[sel]
     return tri, bary
