@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 import femsand as fs
 from femsand.analysis.profiles import radial_l2_error, radial_profile, tail_length
@@ -250,6 +251,108 @@ def test_jacobian_matches_finite_differences():
             cols.append(D.residual(xs[: D.N], xs[D.N :], hn, mn, dt, F, ev)[0])
         Jfd[:, j] = (cols[0] - cols[1]) / (2 * e)
     assert np.abs(J - Jfd).max() < 1e-7 * np.abs(J).max()
+
+
+def _partly_wet_state(D, dom, rng):
+    """A pile on the inner part (h = 0 and m = 0 beyond), rolling grains inside r < 0.5
+    and (if ``arc``) on a patch at the open arc, where they leave."""
+    x, y = dom.mesh.p
+    r = np.hypot(x, y)
+    h = np.maximum(0.0, 0.6 - r) * (1.0 + 0.05 * rng.standard_normal(D.N))
+    m = np.where(r < 0.5, np.abs(rng.standard_normal(D.N)), 0.0)
+    return h, m, r, y
+
+
+def _whole_mesh_reference(D, h, m, dt):
+    """Reference of the exchange, transport and outflow terms and of the Newton matrix
+    (dense): every triangle, every node, blocks summed by COO assembly."""
+    N, t = D.N, D.t
+    loc = D.local(h)
+    Psi, sigma = D.upwind_psi(loc["q"])
+    E = D.V * m * Psi / D.nu
+    L, dLm = D.transport(loc["s"], None, m[t])
+    Lm = np.bincount(t.ravel(), weights=np.einsum("tij,tj->ti", L, m[t]).ravel(), minlength=N)
+    gn = -(loc["g"][D.bf_tri] * D.bf_n).sum(axis=1)
+    bw = D.bf_half * np.maximum(gn, 0.0)
+    B = np.bincount(D.bf_nodes.ravel(), weights=(bw[:, None] * m[D.bf_nodes]).ravel(), minlength=N)
+    dEh = -((D.V * m / D.nu)[t] * sigma)[:, :, None] * loc["dq"]
+    dBh = (D.bf_half * (gn > 0))[:, None, None] * m[D.bf_nodes][:, :, None] * -D.bf_dn[:, None, :]
+    ri, ci = np.repeat(t, 3, axis=1).ravel(), np.tile(t, (1, 3)).ravel()
+    n = np.arange(N)
+    parts = [
+        (ri, ci, -dt * dEh + dt * D.eps_h * D.area[:, None, None] * D.G),
+        (N + ri, ci, dt * (dLm + dEh)),
+        (N + ri, N + ci, dt * L),
+        (n, n, D.V),
+        (N + n, N + n, D.lam * D.V + dt * D.V * Psi / D.nu),
+        (N + D.bf_nodes.ravel(), N + D.bf_nodes.ravel(), dt * np.repeat(bw, 2)),
+        (n, N + n, -dt * D.V * Psi / D.nu),
+        (
+            N + np.repeat(D.bf_nodes, 3, axis=1).ravel(),
+            np.tile(t[D.bf_tri], (1, 2)).ravel(),
+            dt * dBh,
+        ),
+    ]
+    rows, cols, vals = (np.concatenate([np.ravel(p[k]) for p in parts]) for k in range(3))
+    J = sp.coo_matrix((vals, (rows, cols)), shape=(2 * N, 2 * N)).toarray()
+    J[D.fixed] = 0.0
+    J[D.fixed, D.fixed] = 1.0
+    return dict(E=E, Lm=Lm, B=B), J
+
+
+@pytest.mark.parametrize("eps", [(0.0, 0.0), (0.01, 0.02)])
+def test_active_triangle_assembly_equals_the_whole_mesh_sums(eps):
+    dom = quarter_disk(1.0, 0.08, h_center=0.03, r_center=0.06)
+    model = BCREModel(dom, nu=0.1, lam=0.01, eps_h=eps[0], eps_m=eps[1])
+    D = model.disc
+    rng = np.random.default_rng(3)
+    h, m, r, y = _partly_wet_state(D, dom, rng)
+    arc = (y < 0.25) & (r > 0.8)  # grains leaving through the open arc
+    m[arc] = np.abs(rng.standard_normal(arc.sum()))
+    h[arc] = 0.15  # above the open boundary: the grains flow out
+    h[D.fixed] = 0.05 * rng.random(D.fixed.size)
+    ref, J_ref = _whole_mesh_reference(D, h, m, 0.01)
+    for jacobian in (False, True):
+        ev = D.evaluate(h, m, jacobian=jacobian)
+        for key in ("E", "Lm", "B"):
+            scale = np.abs(ref[key]).max()
+            assert scale > 0
+            np.testing.assert_allclose(ev[key], ref[key], rtol=0, atol=1e-14 * scale)
+    # the restriction is exercised: some triangles dry, some flat (L = 0 there)
+    assert 0 < ev["act"].size < D.t.shape[0]
+    assert eps[1] > 0 or 0 < ev["mov"].size < D.t.shape[0]
+    J = D.jacobian(0.01, ev).toarray()
+    assert np.abs(J - J_ref).max() <= 1e-14 * np.abs(J_ref).max()
+
+
+def test_jacobian_matches_finite_differences_with_dry_and_flat_triangles():
+    dom = quarter_disk(1.0, 0.12, h_center=0.05, r_center=0.06)
+    model = BCREModel(dom, nu=0.1, lam=0.01, eps_h=0.01, source=fs.DiskSource((0, 0), 0.2, 1.0))
+    D = model.disc
+    h, m, _, _ = _partly_wet_state(D, dom, np.random.default_rng(4))
+    F, dt = model.load(0.1), 0.01
+    hn, mn = 0.9 * h, 0.5 * m
+    ev = D.evaluate(h, m)
+    assert 0 < ev["act"].size < D.t.shape[0] and 0 < ev["mov"].size < D.t.shape[0]
+    J = D.jacobian(dt, ev).toarray()
+    x0, e = np.concatenate((h, m)), 1e-7
+    Jfd = np.empty_like(J)
+    for j in range(x0.size):
+        cols = []
+        for sgn in (1, -1):
+            xs = x0.copy()
+            xs[j] += sgn * e
+            evs = D.evaluate(xs[: D.N], xs[D.N :], jacobian=False)
+            cols.append(D.residual(xs[: D.N], xs[D.N :], hn, mn, dt, F, evs)[0])
+        Jfd[:, j] = (cols[0] - cols[1]) / (2 * e)
+    assert np.abs(J - Jfd).max() < 1e-7 * np.abs(J).max()
+
+
+def test_newton_matrix_ordering_pairs_h_and_m_of_a_node():
+    D = BCREModel(quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)).disc
+    order = D.ordering
+    assert np.array_equal(np.sort(order), np.arange(2 * D.N))
+    assert np.array_equal(order[1::2], order[0::2] + D.N)
 
 
 def test_newton_failure_raises_convergence_error():

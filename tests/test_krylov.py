@@ -12,6 +12,7 @@ from femsand.errors import InputError, SolverFallbackWarning
 from femsand.solvers.krylov import (
     AUTO_KRYLOV_UNKNOWNS,
     NewtonSolver,
+    PermutedLU,
     choose_linear_solver,
     factorize,
 )
@@ -99,6 +100,23 @@ def test_failed_krylov_solve_warns_with_the_residual_and_falls_back():
         x = s.solve(b)
     np.testing.assert_allclose(A @ x, b, atol=1e-10)
     assert s.stats["fallbacks"] == 1 and s.stats["factorizations"] == 1
+
+
+def test_superlu_in_a_given_order_solves_like_colamd():
+    A = upwind_system()
+    b = np.random.default_rng(2).standard_normal(A.shape[0])
+    order = np.random.default_rng(3).permutation(A.shape[0])
+    lu = factorize(A, order)
+    assert isinstance(lu, PermutedLU)
+    np.testing.assert_allclose(A @ lu.solve(b), b, rtol=0, atol=1e-11 * np.abs(b).max())
+    s, ref = NewtonSolver("direct", order=order), NewtonSolver("direct")
+    s.set_matrix(A)
+    ref.set_matrix(A)
+    np.testing.assert_allclose(s.solve(b), ref.solve(b), rtol=1e-10)
+    with pytest.raises(RuntimeError):
+        NewtonSolver("direct", order=np.array([1, 0])).set_matrix(
+            sp.csr_matrix(np.array([[1.0, 2.0], [2.0, 4.0]]))
+        )
 
 
 def test_singular_matrix_raises_in_the_direct_solver():

@@ -1,19 +1,38 @@
 r"""Space discretisation of the modified BCRE model: vectorised residual and exact
 Jacobian of one backward-Euler step on P1 (see :mod:`femsand.models.bcre` for the
 scheme: upwinded exchange, streamline diffusion with discrete upwinding, open-boundary
-outflow)."""
+outflow).
+
+Every term of the ``m`` balance but the mass is linear in ``m``: the exchange
+:math:`E_i = V_i m_i \Psi_i / \nu`, the transport ``L(h) m`` and the outflow ``B``, and
+so are their derivatives with respect to ``h``.  They vanish identically on a triangle
+none of whose vertices carries rolling grains, so they are evaluated on the *active*
+triangles only (a vertex with ``m != 0``): the residual costs :math:`O(\#\text{active})`
+plus a few nodal vector operations, and its values are those of the whole-mesh sums (the
+skipped contributions are exact zeros).  Only the Newton matrix needs whole-mesh terms:
+:math:`\partial_m E_i = V_i \Psi_i/\nu` at every node and the transport operator
+``L(h)`` on every triangle where it does not vanish (``grad h != 0``, or every
+triangle if :math:`\varepsilon_m > 0`).
+"""
 
 from __future__ import annotations
 
 import math
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
 
 from femsand.mesh.domain import Domain
 from femsand.mesh.p1 import P1Space
+from femsand.solvers.ordering import nested_dissection
 
 __all__ = ["BCREDiscretisation"]
+
+
+def _take(a: np.ndarray, tri: np.ndarray | None) -> np.ndarray:
+    """Rows ``tri`` of a per-triangle array (all of it for ``tri = None``)."""
+    return a if tri is None else a[tri]
 
 
 class BCREDiscretisation:
@@ -28,8 +47,12 @@ class BCREDiscretisation:
         R_{m,i} &= \lambda V_i (m_i - m^n_i)
                    + \Delta t\,((L(h) m)_i + E_i + B_i - F_i).
 
-    The Jacobian is assembled into a sparsity pattern fixed at construction (values are
-    scattered with one ``bincount``).
+    The terms linear in ``m`` (``E``, ``L m``, ``B`` and their ``h`` derivatives) are
+    evaluated on the triangles with a vertex where ``m != 0`` only (they vanish
+    elsewhere).  The Jacobian is assembled into a sparsity pattern fixed at
+    construction: the element blocks are scattered through precomputed positions in
+    the CSR data array with one ``bincount``; the constant diffusion
+    :math:`\varepsilon_h K` is scattered once.
     """
 
     def __init__(
@@ -51,6 +74,7 @@ class BCREDiscretisation:
         self.space = space
         self.N = N = mesh.p.shape[1]
         self.t = mesh.t.T.copy()  # (T, 3)
+        self._tc = np.ascontiguousarray(mesh.t)  # (3, T): vertex columns
         self.area = A = space.area
         self.dphi = space.dphi  # (T, 3, 2)
         self.G = np.einsum("tid,tjd->tij", self.dphi, self.dphi)  # grad phi_i . grad phi_j
@@ -87,13 +111,20 @@ class BCREDiscretisation:
         mid = 0.5 * (p[:, nodes[:, 0]] + p[:, nodes[:, 1]])
         n *= np.sign(((mid - c) * n).sum(axis=0))
         self.bf_tri, self.bf_nodes, self.bf_half = tri, nodes, 0.5 * length
+        self.bf_dphi = self.dphi[tri]  # (E, 3, 2)
         # d(g_T . n)/dh_l for the vertices l of T: dphi_l . n   (E, 3)
-        self.bf_dn = np.einsum("eld,de->el", self.dphi[tri], n)
+        self.bf_dn = np.einsum("eld,de->el", self.bf_dphi, n)
         self.bf_n = n.T  # (E, 2)
 
     # -- sparsity pattern ---------------------------------------------------------
     def _pattern_setup(self) -> None:
+        """The CSR pattern of the Newton matrix and, per block, the position in its
+        data array of every element entry: ``_pos_hh``, ``_pos_mh``, ``_pos_mm``
+        (T, 9) for the ``(h, h)``, ``(m, h)``, ``(m, m)`` element blocks (row-major
+        local pairs ``(i, l)``), ``_pos_diag`` (2N), ``_pos_hm`` (N), ``_pos_b`` (E, 6)
+        for the outflow derivatives."""
         N, t = self.N, self.t
+        T = t.shape[0]
         ri = np.repeat(t, 3, axis=1).ravel()  # (T*9,) row node of (i, l)
         ci = np.tile(t, (1, 3)).ravel()  # column node
         E = self.bf_nodes.shape[0]
@@ -102,23 +133,53 @@ class BCREDiscretisation:
         diag = np.arange(2 * N)
         rows = np.concatenate([ri, N + ri, N + ri, diag, np.arange(N), N + b_rows])
         cols = np.concatenate([ci, ci, N + ci, diag, N + np.arange(N), b_cols])
-        self._sizes = np.cumsum([0, ri.size, ri.size, ri.size, 2 * N, N, E * 6])
         key = rows.astype(np.int64) * (2 * N) + cols
-        uniq, self._map = np.unique(key, return_inverse=True)
+        uniq, pos = np.unique(key, return_inverse=True)
         self._shape = (2 * N, 2 * N)
         r, c = np.divmod(uniq, 2 * N)
         csr = sp.csr_matrix((np.ones(uniq.size), (r, c)), shape=self._shape)
         csr.sort_indices()
-        # map unique (sorted by row, then column) -> csr data positions: identical order
+        # unique keys (sorted by row, then column) are in CSR data order
         self._indptr, self._indices = csr.indptr, csr.indices
-        # entries in Dirichlet h rows are dropped (the row becomes h_i = h0_i)
-        self._keep = ~((rows < N) & self.is_fixed[np.minimum(rows, N - 1)])
         self._nnz = uniq.size
+        cut = np.cumsum([0, 9 * T, 9 * T, 9 * T, 2 * N, N, 6 * E])
+        blocks = [pos[a:b] for a, b in zip(cut[:-1], cut[1:])]
+        self._pos_hh, self._pos_mh, self._pos_mm = (b.reshape(T, 9) for b in blocks[:3])
+        self._pos_diag, self._pos_hm = blocks[3], blocks[4]
+        self._pos_b = blocks[5].reshape(E, 6)
+        # data positions of the Dirichlet h rows (replaced by identity rows)
+        row_of = np.repeat(np.arange(2 * N), np.diff(self._indptr))
+        self._pos_fixed = np.flatnonzero((row_of < N) & self.is_fixed[np.minimum(row_of, N - 1)])
+        # eps_h K scattered into the pattern once
+        self._K_data = None
+        if self.eps_h > 0:
+            self._K_data = np.bincount(
+                self._pos_hh.ravel(),
+                weights=(self.area[:, None, None] * self.G).ravel(),
+                minlength=self._nnz,
+            )
+
+    @cached_property
+    def ordering(self) -> np.ndarray:
+        """Fill-reducing order of the unknowns for the factorisations of the Newton
+        matrix: a nested dissection of the mesh nodes, ``h_i`` and ``m_i`` of a node
+        next to each other (``[h_a, m_a, h_b, m_b, ...]``)."""
+        nd = nested_dissection(self.space.mesh.p.T, self.K)
+        order = np.empty(2 * self.N, dtype=np.int64)
+        order[0::2], order[1::2] = nd, nd + self.N
+        return order
 
     # -- element quantities ---------------------------------------------------------
-    def local(self, h: np.ndarray, derivatives: bool = True) -> dict:
+    def active_triangles(self, m: np.ndarray) -> np.ndarray:
+        """Indices of the triangles with a vertex where ``m != 0`` (ascending)."""
+        nz = m != 0
+        tc = self._tc
+        return np.flatnonzero(nz[tc[0]] | nz[tc[1]] | nz[tc[2]])
+
+    def local(self, h: np.ndarray, tri: np.ndarray | None = None, derivatives: bool = True) -> dict:
         r"""Per-triangle gradient ``g``, ``s_i = g . grad phi_i``, :math:`\psi_T`, and the
-        upwind slope seen from each vertex with its derivatives.
+        upwind slope seen from each vertex with its derivatives, on the triangles
+        ``tri`` (all for ``None``).
 
         The slope that vertex ``i`` sees in ``T`` is :math:`q_{T,i} = \chi_{T,i}|g_T|^2/k^2`,
         with :math:`\chi = S(\cos\theta_{T,i} / c_0)`, :math:`\cos\theta = s_i / (|g|\,
@@ -126,61 +187,81 @@ class BCREDiscretisation:
         ``0`` if it is at the bottom (raising it would flatten ``T``).  The derivatives
         ``dq`` (T, 3, 3) only with ``derivatives``.
         """
-        dphi = self.dphi
-        g = np.einsum("tid,ti->td", dphi, h[self.t])  # (T, 2)
+        dphi = _take(self.dphi, tri)
+        k2 = _take(self.k2, tri)
+        g = np.einsum("tid,ti->td", dphi, h[_take(self.t, tri)])  # (T, 2)
         s = np.einsum("tid,td->ti", dphi, g)  # (T, 3)
         g2 = (g * g).sum(axis=1)
-        psi = 1.0 - g2 / self.k2
-        gn = np.sqrt(g2 + self.g_eps2)
-        cos = s / (gn[:, None] * self.dphi_norm)
+        psi = 1.0 - g2 / k2
+        gn = np.sqrt(g2 + _take(self.g_eps2, tri))
+        cos = s / (gn[:, None] * _take(self.dphi_norm, tri))
         x = np.clip(cos / self.c0, 0.0, 1.0)
         chi = x * x * (3.0 - 2.0 * x)
-        q = chi * (g2 / self.k2)[:, None]
-        if not derivatives:
-            return dict(g=g, s=s, psi=psi, q=q)
-        dchi_dx = 6.0 * x * (1.0 - x) / self.c0
-        # d cos_i / d h_l = G_il / (|g| |dphi_i|) - s_i s_l / (|g|^3 |dphi_i|)
-        dcos = (self.G - (s / gn[:, None] ** 2)[:, :, None] * s[:, None, :]) / (
-            gn[:, None] * self.dphi_norm
-        )[:, :, None]
-        dq = (
-            dchi_dx[:, :, None] * dcos * (g2 / self.k2)[:, None, None]
-            + chi[:, :, None] * (2.0 * s / self.k2[:, None])[:, None, :]
-        )
-        return dict(g=g, s=s, psi=psi, q=q, dq=dq)
+        q = chi * (g2 / k2)[:, None]
+        loc = dict(g=g, s=s, psi=psi, q=q, g2=g2, gn=gn, x=x, chi=chi)
+        if derivatives:
+            loc["dq"] = self.slope_derivatives(loc, tri)
+        return loc
 
-    def upwind_psi(self, loc: dict) -> tuple[np.ndarray, np.ndarray]:
+    def slope_derivatives(self, loc: dict, tri: np.ndarray | None = None) -> np.ndarray:
+        r"""``dq[T, i, l]`` :math:`= \partial q_{T,i} / \partial h_l` from the element
+                quantities ``loc`` of :meth:`local` on the triangles ``tri``:
+
+                .. math::  \partial_l q_i = S'(x_i)\,rac{|g|^2}{c_0 k^2}\,\partial_l\cos	heta_i
+                           + \chi_i rac{2 s_l}{k^2}, \qquad
+                           \partial_l \cos	heta_i = rac{G_{il} - s_i s_l / |g|^2}
+                           {|g|\,|
+        abla\phi_i|}.
+        """
+        s, g2, gn, x, chi = loc["s"], loc["g2"], loc["gn"], loc["x"], loc["chi"]
+        k2 = _take(self.k2, tri)
+        # S'(x) |g|^2 / (c0 k^2 |g| |dphi_i|)   (T, 3); zero where x is clipped
+        w = (6.0 * x * (1.0 - x) / self.c0) * (g2 / k2)[:, None]
+        w /= gn[:, None] * _take(self.dphi_norm, tri)
+        dq = _take(self.G, tri) - (s / (gn * gn)[:, None])[:, :, None] * s[:, None, :]
+        dq *= w[:, :, None]
+        dq += chi[:, :, None] * (2.0 * s / k2[:, None])[:, None, :]
+        return dq
+
+    def upwind_psi(
+        self, q: np.ndarray, tri: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         r"""Node value :math:`\Psi_i = \operatorname{softmin}_{T \ni i}(1 - q_{T,i})` and
-        the softmin weights :math:`\sigma_{T,i}` (``d Psi_i / d psi_{T,i}``).
+        the softmin weights :math:`\sigma_{T,i}` (``d Psi_i / d psi_{T,i}``) from the
+        slopes ``q`` of the triangles ``tri`` (all for ``None``).
 
         :math:`\Psi_i = \mu_i - \frac1p \log \sum_T \omega_{T,i}
         e^{-p(\psi_{T,i} - \mu_i)}` with :math:`\mu_i = \min_T \psi_{T,i}` and area
         weights :math:`\omega_{T,i} = |T| / (3 V_i)`: between the minimum and the minimum
-        plus :math:`\log(1/\omega)/p`.
+        plus :math:`\log(1/\omega)/p`.  ``Psi_i`` is exact at the nodes all of whose
+        triangles are in ``tri`` and ``inf`` at the nodes of none of them.
         """
-        t, p = self.t, self.sharpness
-        pv = 1.0 - loc["q"]  # (T, 3)
+        t, p = _take(self.t, tri), self.sharpness
+        pv = 1.0 - q  # (T, 3)
         mu = np.full(self.N, np.inf)
         np.minimum.at(mu, t.ravel(), pv.ravel())
-        e = self.omega * np.exp(-p * (pv - mu[t]))
+        e = _take(self.omega, tri) * np.exp(-p * (pv - mu[t]))
         Z = np.bincount(t.ravel(), weights=e.ravel(), minlength=self.N)
-        Psi = mu - np.log(Z) / p
+        with np.errstate(divide="ignore"):
+            Psi = mu - np.log(Z) / p
         sigma = e / Z[t]
         return Psi, sigma
 
-    def transport(self, s: np.ndarray, m: np.ndarray | None = None):
-        r"""Element transport operator ``L`` (T, 3, 3) and, given the element values ``m``
-        (T, 3), the derivative :math:`\partial_{h_l} (L m)_i` (T, 3, 3).
+    def transport(self, s: np.ndarray, tri: np.ndarray | None = None, m: np.ndarray | None = None):
+        r"""Element transport operator ``L`` (T, 3, 3) on the triangles ``tri`` (all for
+        ``None``) and, given their element values ``m`` (T, 3), the derivative
+        :math:`\partial_{h_l} (L m)_i` (T, 3, 3).
 
         :math:`L^0_{ij} = |T| s_i / 3 + \delta |T| s_i s_j + \varepsilon_m |T| G_{ij}`
         (``G_ij = grad phi_i . grad phi_j``, :math:`\delta = \mathrm{sd} / \sum_k |s_k|`),
         then discrete upwinding on the three edges.
         """
-        A, G = self.area, self.G
+        A, G = _take(self.area, tri), _take(self.G, tri)
         As3 = A[:, None] * s / 3.0
         L0 = np.repeat(As3[:, :, None], 3, axis=2)  # C_ij = A s_i / 3
         if self.sd > 0:
-            abs_s = np.sqrt(s * s + (self.a * self.a)[:, None])
+            a = _take(self.a, tri)
+            abs_s = np.sqrt(s * s + (a * a)[:, None])
             sig = abs_s.sum(axis=1)  # 1 / delta_T
             c = self.sd * A / sig
             L0 += c[:, None, None] * s[:, :, None] * s[:, None, :]
@@ -211,55 +292,71 @@ class BCREDiscretisation:
                 - (s * sm[:, None])[:, :, None] * dsig[:, None, :]
             )
 
-        def dL0(i, j):  # d L0_ij / d h_l, shape (T, 3)
-            out = A3[:, 0] * G[:, i, :]
-            if self.sd > 0:
-                out = out + c[:, None] * (
-                    G[:, i, :] * s[:, j, None]
-                    + s[:, i, None] * G[:, j, :]
-                    - (s[:, i] * s[:, j])[:, None] * dsig
-                )
-            return out
-
+        # discrete upwinding: d_ij = L0_ab on the triangles where it is > 0, with (a, b)
+        # = (i, j) if L0_ij >= L0_ji else (j, i); its derivative
+        # d L0_ab / d h_l = |T| G_al / 3 + c (G_al s_b + s_a G_bl - s_a s_b dsig_l)
         for (i, j), d in zip(pairs, dlist):
-            active = d > 0
-            if not active.any():
+            on = np.flatnonzero(d > 0)
+            if on.size == 0:
                 continue
-            use_ij = (L0[:, i, j] >= L0[:, j, i])[:, None]
-            dd = np.where(use_ij, dL0(i, j), dL0(j, i)) * active[:, None]
-            diff = (m[:, i] - m[:, j])[:, None]
-            dLm[:, i, :] += dd * diff
-            dLm[:, j, :] -= dd * diff
+            fwd = L0[on, i, j] >= L0[on, j, i]
+            a, b = np.where(fwd, i, j), np.where(fwd, j, i)
+            Ga, Gb = G[on, a], G[on, b]  # (n, 3)
+            dd = A3[on, 0] * Ga
+            if self.sd > 0:
+                sa, sb = s[on, a], s[on, b]
+                dd = dd + c[on, None] * (
+                    Ga * sb[:, None] + sa[:, None] * Gb - (sa * sb)[:, None] * dsig[on]
+                )
+            dd *= (m[on, i] - m[on, j])[:, None]
+            dLm[on, i] += dd
+            dLm[on, j] -= dd
         return L, dLm
 
     # -- residual and Jacobian ---------------------------------------------------------
     def evaluate(self, h: np.ndarray, m: np.ndarray, jacobian: bool = True) -> dict:
         r"""Spatial terms at ``(h, m)``: exchange ``E``, transport ``L m``, outflow ``B``
-        and, with ``jacobian``, their derivatives (element blocks)."""
-        N, t = self.N, self.t
-        loc = self.local(h, derivatives=jacobian)
-        psi = loc["psi"]
-        Psi, sigma = self.upwind_psi(loc)
-        E = self.V * m * Psi / self.nu
-        mT = m[t]
-        L, dLm = self.transport(loc["s"], mT if jacobian else None)
-        Lm = np.bincount(t.ravel(), weights=np.einsum("tij,tj->ti", L, mT).ravel(), minlength=N)
+        (all ``(N,)``, from the active triangles) and, with ``jacobian``, their
+        derivatives: the element blocks :math:`\partial_h E`, :math:`\partial_h (L m)`
+        on the active triangles ``act``, the operator ``L`` on the triangles ``mov``
+        where it does not vanish, the diagonal :math:`\partial_m E` at every node."""
+        N = self.N
+        act = self.active_triangles(m)
+        tA = self.t[act]
+        if jacobian:  # whole-mesh slopes (for d E / d m), their derivatives where m != 0
+            full = self.local(h, derivatives=False)
+            Psi, sigma_all = self.upwind_psi(full["q"])
+            loc = {key: v[act] for key, v in full.items()}
+            loc["dq"] = self.slope_derivatives(loc, act)
+            sigma = sigma_all[act]
+        else:
+            loc = self.local(h, act, derivatives=False)
+            Psi, sigma = self.upwind_psi(loc["q"], act)  # exact where m != 0
+        nz = np.flatnonzero(m)
+        E = np.zeros(N)
+        E[nz] = self.V[nz] * m[nz] * Psi[nz] / self.nu
+        mA = m[tA]
+        LA, dLm = self.transport(loc["s"], act, mA if jacobian else None)
+        Lm = np.bincount(tA.ravel(), weights=np.einsum("tij,tj->ti", LA, mA).ravel(), minlength=N)
         # outflow through the open boundary (lumped on the facet)
-        gn = -(loc["g"][self.bf_tri] * self.bf_n).sum(axis=1)  # b . n
+        g = np.einsum("tid,ti->td", self.bf_dphi, h[self.t[self.bf_tri]])
+        gn = -(g * self.bf_n).sum(axis=1)  # b . n
         out = np.maximum(gn, 0.0)
         bw = self.bf_half * out  # (E,)
         B = np.bincount(
             self.bf_nodes.ravel(), weights=(bw[:, None] * m[self.bf_nodes]).ravel(), minlength=N
         )
-        res = dict(E=E, Psi=Psi, Lm=Lm, B=B, g=loc["g"], psi=psi)
+        res = dict(E=E, Lm=Lm, B=B)
         if not jacobian:
             return res
+        mov = None if self.eps_m > 0 else np.flatnonzero((full["s"] != 0).any(axis=1))
         # dE_i/dh_l = (V m / nu)_i * sum_T sigma_Ti * (-dq_Til)
-        coef = (self.V * m / self.nu)[t]  # (T, 3)
+        coef = (self.V * m / self.nu)[tA]  # (T, 3)
         res["dE_dh"] = -(coef * sigma)[:, :, None] * loc["dq"]  # (T, i, l)
         res["dE_dm"] = self.V * Psi / self.nu  # diagonal
-        res["L"] = L
+        res["L"] = self.transport(_take(full["s"], mov), mov)[0]
         res["dLm_dh"] = dLm  # (T, i, l)
+        res["act"], res["mov"] = act, mov
         res["B_diag"] = np.bincount(self.bf_nodes.ravel(), weights=np.repeat(bw, 2), minlength=N)
         # dB_a/dh_l = half * 1[gn > 0] * m_a * (-dphi_l . n)
         res["dB_dh"] = (
@@ -268,6 +365,13 @@ class BCREDiscretisation:
             * (-self.bf_dn)[:, None, :]
         )  # (E, 2, 3)
         return res
+
+    def fields(self, h: np.ndarray, m: np.ndarray) -> dict:
+        r"""Output fields of the state: per triangle the gradient ``g`` (T, 2) and
+        :math:`\psi_T`, per node the exchange rate :math:`m_i \Psi_i / \nu`."""
+        loc = self.local(h, derivatives=False)
+        Psi, _ = self.upwind_psi(loc["q"])
+        return dict(g=loc["g"], psi=loc["psi"], exchange=m * Psi / self.nu)
 
     def rhs(
         self, h: np.ndarray, m: np.ndarray, F: np.ndarray, ev: dict | None = None
@@ -288,19 +392,43 @@ class BCREDiscretisation:
         return np.concatenate((Rh, Rm)), Rh_raw
 
     def jacobian(self, dt: float, ev: dict) -> sp.csr_matrix:
-        """Newton matrix ``d R / d x`` in CSR form."""
-        N = self.N
+        r"""Newton matrix ``d R / d x`` in CSR form.
+
+        .. math::
+
+            J = \begin{pmatrix} V - \Delta t\,(\partial_h E - \varepsilon_h K) &
+                -\Delta t\,\partial_m E \\
+                \Delta t\,(\partial_h (L m) + \partial_h E + \partial_h B) &
+                \lambda V + \Delta t\,(L + \partial_m E + \partial_m B) \end{pmatrix},
+
+        Dirichlet ``h`` rows replaced by identity rows.
+        """
+        act, mov = ev["act"], ev["mov"]
         dEh = ev["dE_dh"]
-        hh = (-dt * dEh).ravel()
-        if self.eps_h > 0:
-            hh = hh + dt * self.eps_h * (self.area[:, None, None] * self.G).ravel()
-        mh = (dt * (ev["dLm_dh"] + dEh)).ravel()
-        mm = (dt * ev["L"]).ravel()
-        diag = np.concatenate((self.V, self.lam * self.V + dt * (ev["dE_dm"] + ev["B_diag"])))
-        hm = -dt * ev["dE_dm"]
-        bnd = (dt * ev["dB_dh"]).ravel()
-        vals = np.concatenate((hh, mh, mm, diag, hm, bnd))
-        vals = vals * self._keep
-        vals[self._sizes[3] : self._sizes[3] + N] = np.where(self.is_fixed, 1.0, self.V)
-        data = np.bincount(self._map, weights=vals, minlength=self._nnz)
+        idx = np.concatenate(
+            (
+                self._pos_hh[act].ravel(),
+                self._pos_mh[act].ravel(),
+                _take(self._pos_mm, mov).ravel(),
+                self._pos_diag,
+                self._pos_hm,
+                self._pos_b.ravel(),
+            )
+        )
+        vals = np.concatenate(
+            (
+                (-dt * dEh).ravel(),
+                (dt * (ev["dLm_dh"] + dEh)).ravel(),
+                (dt * ev["L"]).ravel(),
+                self.V,
+                self.lam * self.V + dt * (ev["dE_dm"] + ev["B_diag"]),
+                -dt * ev["dE_dm"],
+                (dt * ev["dB_dh"]).ravel(),
+            )
+        )
+        data = np.bincount(idx, weights=vals, minlength=self._nnz)
+        if self._K_data is not None:
+            data += (dt * self.eps_h) * self._K_data
+        data[self._pos_fixed] = 0.0
+        data[self._pos_diag[self.fixed]] = 1.0
         return sp.csr_matrix((data, self._indices, self._indptr), shape=self._shape)

@@ -48,6 +48,7 @@ __all__ = [
     "AUTO_KRYLOV_UNKNOWNS",
     "choose_linear_solver",
     "factorize",
+    "PermutedLU",
 ]
 
 #: Accepted values of ``linear_solver``.
@@ -82,8 +83,27 @@ def choose_linear_solver(linear_solver: str, unknowns: int) -> str:
     return linear_solver
 
 
-def factorize(J: sp.spmatrix) -> spla.SuperLU:
-    """SuperLU factorisation of ``J`` (COLAMD column ordering).
+class PermutedLU:
+    """SuperLU factorisation of :math:`P J P^T`, ``P`` the permutation ``order``
+    (``(P b)_i = b_{order_i}``), in SuperLU's natural column order; :meth:`solve`
+    solves with ``J``.  With a nested-dissection ``order`` of the mesh (see
+    :func:`femsand.solvers.ordering.nested_dissection`) the fill is that of a planar
+    graph, :math:`O(n \\log n)`."""
+
+    def __init__(self, J: sp.spmatrix, order: np.ndarray):
+        self.order = order
+        self.lu = spla.splu(sp.csc_matrix(sp.csr_matrix(J)[order][:, order]), permc_spec="NATURAL")
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """``J^{-1} b``."""
+        x = np.empty_like(b)
+        x[self.order] = self.lu.solve(b[self.order])
+        return x
+
+
+def factorize(J: sp.spmatrix, order: np.ndarray | None = None) -> spla.SuperLU | PermutedLU:
+    """SuperLU factorisation of ``J``: COLAMD column ordering, or the symmetric
+    permutation ``order`` (:class:`PermutedLU`).
 
     Raises
     ------
@@ -93,6 +113,8 @@ def factorize(J: sp.spmatrix) -> spla.SuperLU:
     with warnings.catch_warnings():
         warnings.simplefilter("error", spla.MatrixRankWarning)
         try:
+            if order is not None:
+                return PermutedLU(J, order)
             return spla.splu(sp.csc_matrix(J), permc_spec="COLAMD")
         except spla.MatrixRankWarning as exc:
             raise RuntimeError(str(exc)) from exc
@@ -124,6 +146,9 @@ class NewtonSolver:
         preconditioner built from an older matrix misses ``rtol``).
     drop_tol : float
         Drop tolerance of the incomplete LU (``"ilu"``).
+    order : ndarray of int, optional
+        Fill-reducing symmetric permutation of the unknowns for SuperLU (the direct
+        solves and the fallbacks); COLAMD without it.
     prune : bool
         Remove the entries of ``J`` that are exactly zero before anything else.  The
         BCRE Jacobian is assembled into a pattern fixed for the whole mesh, and
@@ -150,6 +175,7 @@ class NewtonSolver:
         growth: float = 2.0,
         drop_tol: float = 1e-5,
         prune: bool = True,
+        order: np.ndarray | None = None,
     ):
         if method not in ("direct", "amg", "ilu"):
             raise InputError(
@@ -161,6 +187,7 @@ class NewtonSolver:
         self.rtol, self.maxiter = float(rtol), int(maxiter)
         self.restart, self.growth, self.drop_tol = int(restart), float(growth), float(drop_tol)
         self.prune = bool(prune)
+        self.order = order
         self.J: sp.csr_matrix | None = None
         self._lu = None  # SuperLU of the current J (direct, or after a fallback)
         self._pc = None  # preconditioner (callable on scaled residuals)
@@ -203,7 +230,7 @@ class NewtonSolver:
     def _factorize(self) -> None:
         tic = time.perf_counter()
         try:
-            self._lu = factorize(self.J)
+            self._lu = factorize(self.J, self.order)
         finally:
             self.stats["factor_seconds"] += time.perf_counter() - tic
         self.stats["factorizations"] += 1
