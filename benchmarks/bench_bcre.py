@@ -15,8 +15,10 @@ a disc source (radius 0.05, rate 1) at the centre of an open disc of radius 1.5,
 meshes of about 10k, 41k, 164k, 655k triangles (``Domain.disk`` with h = 0.04, 0.02,
 0.01, 0.005) up to the given ``t_end``, once per linear solver of ``--solvers``
 (``direct-unpruned`` is SuperLU on the Newton matrix with its stored zeros kept, the
-solver before they were pruned; a solver name ``ilu/amg`` limited to a list of sizes
-by ``name@41k+164k``), and prints per run the steps, Newton iterations, Newton matrices,
+solver before they were pruned; ``direct-colamd`` SuperLU in COLAMD instead of the
+nested-dissection order; ``direct-baseline`` the assembly of the git revision
+``--baseline`` with COLAMD, the code before the active-triangle assembly; a solver
+limited to a list of sizes by ``name@41k+164k``), and prints per run the steps, Newton iterations, Newton matrices,
 factorisations, preconditioner builds, Krylov iterations per solve, fallbacks, seconds
 per Newton iteration and, with ``--profile``, the milliseconds per Newton iteration by
 part (assembly, factorisation, preconditioner, solves, error estimate), then the
@@ -24,16 +26,24 @@ distance of ``h``, ``m`` and the volume to the first solver's run on the same me
 the growth of the cost per Newton iteration against N log N.
 
 Run:  python benchmarks/bench_bcre.py [--h 0.025] [--threads 1] [--rtol 2e-3]
-      [--linear-solver auto]
+      [--linear-solver auto] [--nu 0.01] [--no-time-error] [--progress 60]
       python benchmarks/bench_bcre.py --disc 10k:0.3,41k:0.3 --solvers direct,ilu
       [--profile] --threads 1
+      python benchmarks/bench_bcre.py --disc 10k:0.02,41k:0.02 --profile --threads 1
+      --solvers direct-baseline,direct-colamd,direct [--baseline 732d396]
+
+``--progress S`` prints the simulated time every ``S`` seconds of a Fig. 3 run (the
+rate of a run too long to finish), and every Fig. 3 case prints its time by part.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
 import os
+import subprocess
+import tempfile
 import time
 import warnings
 from datetime import UTC, datetime
@@ -61,7 +71,27 @@ def blas_line() -> str:
     return "BLAS: " + ("; ".join(info) if info else "none loaded")
 
 
-def run_case(dom, nu: float, rtol: float, linear_solver: str = "auto"):
+def progress_printer(every: float):
+    """A run callback printing the simulated time, the wall time and the steps every
+    ``every`` seconds of wall time (a run that cannot finish still gives its rate)."""
+    start = last = time.perf_counter()
+    steps = 0
+
+    def callback(t, h, m):
+        nonlocal last, steps
+        steps += 1
+        now = time.perf_counter()
+        if now - last >= every:
+            last = now
+            print(
+                f"  progress: t = {t:.4f} of {T_END:.4f} after {now - start:.0f} s, {steps} steps",
+                flush=True,
+            )
+
+    return callback
+
+
+def run_case(dom, nu: float, rtol: float, linear_solver: str = "auto", progress=None):
     model = BCREModel(
         dom,
         k=1.0,
@@ -72,8 +102,9 @@ def run_case(dom, nu: float, rtol: float, linear_solver: str = "auto"):
         linear_solver=linear_solver,
     )
     tic = time.perf_counter()
-    res = model.run(t_end=T_END)
-    return res, time.perf_counter() - tic
+    callback = None if progress is None else progress_printer(progress)
+    res = model.run(t_end=T_END, callback=callback)
+    return res, time.perf_counter() - tic, dict(model.profile)
 
 
 def main(
@@ -82,6 +113,7 @@ def main(
     time_error: bool = True,
     linear_solver: str = "auto",
     nus: tuple = (0.2, 0.01),
+    progress: float | None = None,
 ) -> list[dict]:
     ref = np.load(REFERENCE)
     dom = quarter_disk(1.5, h, h_center=h / 4, r_center=0.06, r_pile=1.35, h_outer=3 * h)
@@ -96,7 +128,13 @@ def main(
     )
     rows = []
     for nu in nus:
-        res, secs = run_case(dom, nu, rtol, linear_solver)
+        res, secs, prof = run_case(dom, nu, rtol, linear_solver, progress)
+        print(
+            f"  nu = {nu}: {secs:.1f} s; "
+            + ", ".join(f"{k} {prof[k]:.1f} s" for k in PARTS)
+            + f"; {prof['factorizations']} factorisations",
+            flush=True,
+        )
         row = dict(
             nu=nu,
             lam=0.1 * nu,
@@ -115,7 +153,7 @@ def main(
             terr=float("nan"),
         )
         if time_error:
-            fine, _ = run_case(dom, nu, rtol / 10, linear_solver)
+            fine = run_case(dom, nu, rtol / 10, linear_solver)[0]
             e = res.h - fine.h
             row["terr"] = math.sqrt(e @ (M @ e) / (fine.h @ (M @ fine.h)))
             row["fine_steps"] = fine.accepted
@@ -150,9 +188,34 @@ DISC_H = {"10k": 0.04, "41k": 0.02, "164k": 0.01, "655k": 0.005}
 PARTS = ("assembly", "factor", "precond", "solve", "estimate")
 
 
-def disc_run(dom, solver: str) -> dict:
-    """The model of the open-disc growth run with one linear solver."""
-    name = "direct" if solver == "direct-unpruned" else solver
+BASELINE_FILE = "femsand/models/bcre_discretisation.py"
+
+
+def baseline_discretisation(rev: str):
+    """``BCREDiscretisation`` of the git revision ``rev`` of this repository (the
+    assembly a run with the solver ``direct-baseline`` uses)."""
+    root = Path(__file__).resolve().parents[1]
+    text = subprocess.run(
+        ["git", "-C", str(root), "show", f"{rev}:{BASELINE_FILE}"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    path = Path(tempfile.mkdtemp()) / "baseline_discretisation.py"
+    path.write_text(text)
+    spec = importlib.util.spec_from_file_location("baseline_discretisation", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.BCREDiscretisation
+
+
+def disc_run(dom, solver: str, baseline=None) -> dict:
+    """The model of the open-disc growth run with one linear solver.
+
+    ``direct-unpruned``: SuperLU with the stored zeros kept; ``direct-colamd``: SuperLU
+    in COLAMD order; ``direct-baseline``: SuperLU in COLAMD order on the Newton
+    matrices of the discretisation class ``baseline`` (an earlier revision's)."""
+    name = "direct" if solver.startswith("direct") else solver
     model = BCREModel(
         dom,
         k=1.0,
@@ -162,10 +225,23 @@ def disc_run(dom, solver: str) -> dict:
         linear_solver=name,
     )
     model.prune = solver != "direct-unpruned"
+    if solver in ("direct-unpruned", "direct-colamd", "direct-baseline"):
+        model.nested_dissection = False
+    if solver == "direct-baseline":
+        D = model.disc
+        model.disc = baseline(
+            model.space, dom, model.k, model.h0, D.nu, D.lam, D.eps_h, D.eps_m, D.sd, model.reg
+        )
     return model
 
 
-def scaling(cases: list[tuple[str, float]], solvers: list[str], profile: bool) -> list[dict]:
+def scaling(
+    cases: list[tuple[str, float]], solvers: list[str], profile: bool, baseline_rev: str
+) -> list[dict]:
+    baseline = None
+    if any(s.partition("@")[0] == "direct-baseline" for s in solvers):
+        baseline = baseline_discretisation(baseline_rev)
+        print(f"direct-baseline: the discretisation of revision {baseline_rev}, COLAMD")
     print(blas_line())
     print(
         "open disc R = 1.5, nu = 0.05, lam = 0.005, k = 1, disc source r = 0.05 rate 1; "
@@ -179,7 +255,7 @@ def scaling(cases: list[tuple[str, float]], solvers: list[str], profile: bool) -
             solver, _, only = spec.partition("@")
             if only and size not in only.split("+"):
                 continue
-            model = disc_run(dom, solver)
+            model = disc_run(dom, solver, baseline)
             tic = time.perf_counter()
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", fs.SolverFallbackWarning)
@@ -298,14 +374,20 @@ if __name__ == "__main__":
         "--disc", default=None, help="open-disc solver comparison: size:t_end,... (10k:0.3)"
     )
     ap.add_argument("--solvers", default="direct-unpruned,direct,ilu,amg", help="for --disc")
+    ap.add_argument(
+        "--baseline", default="732d396", help="git revision of the direct-baseline assembly"
+    )
     ap.add_argument("--profile", action="store_true", help="time per Newton iteration by part")
+    ap.add_argument(
+        "--progress", type=float, default=None, help="print the simulated time every S seconds"
+    )
     a = ap.parse_args()
     if a.disc is not None:
         cases = [(c.split(":")[0], float(c.split(":")[1])) for c in a.disc.split(",")]
-        job = lambda: scaling(cases, a.solvers.split(","), a.profile)
+        job = lambda: scaling(cases, a.solvers.split(","), a.profile, a.baseline)
     else:
         nus = tuple(float(v) for v in a.nu.split(","))
-        job = lambda: main(a.h, a.rtol, not a.no_time_error, a.linear_solver, nus)
+        job = lambda: main(a.h, a.rtol, not a.no_time_error, a.linear_solver, nus, a.progress)
     print(f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC; load {os.getloadavg()[0]:.2f}")
     if a.threads is not None:
         with threadpool_limits(limits=a.threads, user_api="blas"):
