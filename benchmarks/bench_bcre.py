@@ -18,12 +18,13 @@ meshes of about 10k, 41k, 164k, 655k triangles (``Domain.disk`` with h = 0.04, 0
 solver before they were pruned; ``direct-colamd`` SuperLU in COLAMD instead of the
 nested-dissection order; ``direct-baseline`` the assembly of the git revision
 ``--baseline`` with COLAMD, the code before the active-triangle assembly; a solver
-limited to a list of sizes by ``name@41k+164k``), and prints per run the steps, Newton iterations, Newton matrices,
-factorisations, preconditioner builds, Krylov iterations per solve, fallbacks, seconds
-per Newton iteration and, with ``--profile``, the milliseconds per Newton iteration by
-part (assembly, factorisation, preconditioner, solves, error estimate), then the
-distance of ``h``, ``m`` and the volume to the first solver's run on the same mesh, and
-the growth of the cost per Newton iteration against N log N.
+limited to a list of sizes by ``name@41k+164k``), and prints per run the steps, Newton
+iterations, Newton matrices, factorisations, preconditioner builds, Krylov iterations
+per solve, fallbacks, seconds per Newton iteration and, with ``--profile``, the
+milliseconds per Newton iteration by part (assembly, factorisation, preconditioner,
+solves, error estimate), then the distance of ``h``, ``m`` and the volume to the first
+solver's run on the same mesh, and the growth of the cost per Newton iteration against
+N log N.
 
 Run:  python benchmarks/bench_bcre.py [--h 0.025] [--threads 1] [--rtol 2e-3]
       [--linear-solver auto] [--nu 0.01] [--no-time-error] [--progress 60]
