@@ -67,7 +67,10 @@ its vertices (``s > 0``: raising ``h_i`` steepens ``T``, i.e. ``i`` is uphill).
 * **Time:** backward Euler (L-stable, positivity preserving, exact volume balance per
   step, and exact in time for the growing cone of the ``nu -> 0`` limit), solved by
   Newton's method on the coupled ``(h, m)`` system with the exact Jacobian assembled
-  vectorised over triangles into a fixed sparsity pattern and factorised by SuperLU;
+  vectorised over triangles into a fixed sparsity pattern (the terms linear in ``m``
+  on the triangles with rolling grains only, see
+  :class:`~femsand.models.bcre_discretisation.BCREDiscretisation`) and factorised by
+  SuperLU in a nested-dissection order of the mesh;
   the factorisation is reused (simplified Newton) while the iteration contracts with
   rate below 0.3 and the step size stays within 25 %, and fresh Newton steps are
   damped by backtracking on the residual.  A step whose Newton iteration fails is
