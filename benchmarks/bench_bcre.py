@@ -15,8 +15,8 @@ a disc source (radius 0.05, rate 1) at the centre of an open disc of radius 1.5,
 meshes of about 10k, 41k, 164k, 655k triangles (``Domain.disk`` with h = 0.04, 0.02,
 0.01, 0.005) up to the given ``t_end``, once per linear solver of ``--solvers``
 (``direct-unpruned`` is SuperLU on the Newton matrix with its stored zeros kept, the
-solver before they were pruned; ``direct-colamd`` SuperLU in COLAMD instead of the
-nested-dissection order; ``direct-baseline`` the assembly of the git revision
+solver before they were pruned; ``direct-nd`` SuperLU in a nested-dissection order
+instead of COLAMD; ``direct-baseline`` the assembly of the git revision
 ``--baseline`` with COLAMD, the code before the active-triangle assembly; a solver
 limited to a list of sizes by ``name@41k+164k``), and prints per run the steps, Newton
 iterations, Newton matrices, factorisations, preconditioner builds, Krylov iterations
@@ -31,7 +31,7 @@ Run:  python benchmarks/bench_bcre.py [--h 0.025] [--threads 1] [--rtol 2e-3]
       python benchmarks/bench_bcre.py --disc 10k:0.3,41k:0.3 --solvers direct,ilu
       [--profile] --threads 1
       python benchmarks/bench_bcre.py --disc 10k:0.02,41k:0.02 --profile --threads 1
-      --solvers direct-baseline,direct-colamd,direct [--baseline 732d396]
+      --solvers direct-baseline,direct,direct-nd [--baseline 732d396]
 
 ``--progress S`` prints the simulated time every ``S`` seconds of a Fig. 3 run (the
 rate of a run too long to finish), and every Fig. 3 case prints its time by part.
@@ -213,9 +213,9 @@ def baseline_discretisation(rev: str):
 def disc_run(dom, solver: str, baseline=None) -> dict:
     """The model of the open-disc growth run with one linear solver.
 
-    ``direct-unpruned``: SuperLU with the stored zeros kept; ``direct-colamd``: SuperLU
-    in COLAMD order; ``direct-baseline``: SuperLU in COLAMD order on the Newton
-    matrices of the discretisation class ``baseline`` (an earlier revision's)."""
+    ``direct-unpruned``: SuperLU with the stored zeros kept; ``direct-nd``: SuperLU
+    in a nested-dissection order; ``direct-baseline``: SuperLU on the Newton matrices
+    of the discretisation class ``baseline`` (an earlier revision's)."""
     name = "direct" if solver.startswith("direct") else solver
     model = BCREModel(
         dom,
@@ -226,8 +226,7 @@ def disc_run(dom, solver: str, baseline=None) -> dict:
         linear_solver=name,
     )
     model.prune = solver != "direct-unpruned"
-    if solver in ("direct-unpruned", "direct-colamd", "direct-baseline"):
-        model.nested_dissection = False
+    model.nested_dissection = solver == "direct-nd"
     if solver == "direct-baseline":
         D = model.disc
         model.disc = baseline(
@@ -242,7 +241,7 @@ def scaling(
     baseline = None
     if any(s.partition("@")[0] == "direct-baseline" for s in solvers):
         baseline = baseline_discretisation(baseline_rev)
-        print(f"direct-baseline: the discretisation of revision {baseline_rev}, COLAMD")
+        print(f"direct-baseline: the discretisation of revision {baseline_rev}")
     print(blas_line())
     print(
         "open disc R = 1.5, nu = 0.05, lam = 0.005, k = 1, disc source r = 0.05 rate 1; "

@@ -70,7 +70,7 @@ its vertices (``s > 0``: raising ``h_i`` steepens ``T``, i.e. ``i`` is uphill).
   vectorised over triangles into a fixed sparsity pattern (the terms linear in ``m``
   on the triangles with rolling grains only, see
   :class:`~femsand.models.bcre_discretisation.BCREDiscretisation`) and factorised by
-  SuperLU in a nested-dissection order of the mesh;
+  SuperLU;
   the factorisation is reused (simplified Newton) while the iteration contracts with
   rate below 0.3 and the step size stays within 25 %, and fresh Newton steps are
   damped by backtracking on the residual.  A step whose Newton iteration fails is
@@ -300,10 +300,11 @@ class BCREModel(EngineModel):
         #: the values vanish wherever m = 0 on a flat surface) before solving with it.
         self.prune = True
         #: Factorise with SuperLU in a nested-dissection order of the mesh nodes (``h_i``
-        #: and ``m_i`` next to each other) instead of COLAMD: on the 262k-triangle
-        #: quarter disc of Fig. 3 with a grown pile, 1.3 instead of 2.9 s per
-        #: factorisation and 42 instead of 87 ms per solve.
-        self.nested_dissection = True
+        #: and ``m_i`` next to each other) instead of COLAMD.  Off: on the open-disc run
+        #: at 655k triangles (bench_bcre_assembly.txt) it took 139 instead of 59 ms of
+        #: factorisation per Newton iteration, although single grown-pile matrices
+        #: factorise faster with it (262k quarter disc: 1.3 instead of 2.9 s).
+        self.nested_dissection = False
         self.disc = None
         self._reset_profile()
         self.initial_configuration = Configuration(domain, k, as_source(source))
