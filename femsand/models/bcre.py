@@ -67,7 +67,10 @@ its vertices (``s > 0``: raising ``h_i`` steepens ``T``, i.e. ``i`` is uphill).
 * **Time:** backward Euler (L-stable, positivity preserving, exact volume balance per
   step, and exact in time for the growing cone of the ``nu -> 0`` limit), solved by
   Newton's method on the coupled ``(h, m)`` system with the exact Jacobian assembled
-  vectorised over triangles into a fixed sparsity pattern and factorised by SuperLU;
+  vectorised over triangles into a fixed sparsity pattern (the terms linear in ``m``
+  on the triangles with rolling grains only, see
+  :class:`~femsand.models.bcre_discretisation.BCREDiscretisation`) and factorised by
+  SuperLU;
   the factorisation is reused (simplified Newton) while the iteration contracts with
   rate below 0.3 and the step size stays within 25 %, and fresh Newton steps are
   damped by backtracking on the residual.  A step whose Newton iteration fails is
@@ -296,6 +299,12 @@ class BCREModel(EngineModel):
         #: Drop the exact zeros of the Newton matrix (the pattern covers the whole mesh,
         #: the values vanish wherever m = 0 on a flat surface) before solving with it.
         self.prune = True
+        #: Factorise with SuperLU in a nested-dissection order of the mesh nodes (``h_i``
+        #: and ``m_i`` next to each other) instead of COLAMD.  Off: on the open-disc run
+        #: at 655k triangles (bench_bcre_assembly.txt) it took 139 instead of 59 ms of
+        #: factorisation per Newton iteration, although single grown-pile matrices
+        #: factorise faster with it (262k quarter disc: 1.3 instead of 2.9 s).
+        self.nested_dissection = False
         self.disc = None
         self._reset_profile()
         self.initial_configuration = Configuration(domain, k, as_source(source))
@@ -346,7 +355,11 @@ class BCREModel(EngineModel):
         self.linear_method = method
         self._flush_counters()
         self._solver = NewtonSolver(
-            method, rtol=self.krylov_rtol, maxiter=self.krylov_maxiter, prune=self.prune
+            method,
+            rtol=self.krylov_rtol,
+            maxiter=self.krylov_maxiter,
+            prune=self.prune,
+            order=self.disc.ordering if self.nested_dissection else None,
         )
         self._lu, self._lu_dt, self._lu_at = None, 1.0, None
 
@@ -503,7 +516,6 @@ class BCREModel(EngineModel):
         outflow[D.fixed] -= Rh_raw[D.fixed]
         out.outflow = outflow
         out.inflow = float(dt * F.sum())
-        out.info = {"ev": ev}
         if estimate:
             tic = clock()
             Fh1, Fm1 = D.rhs(h1, m1, F, ev)
@@ -604,21 +616,20 @@ class BCREModel(EngineModel):
     def fields(self, state: dict, outcome: StepOutcome | None = None) -> tuple[dict, dict]:
         """Point and cell data written to VTK for the state ``(h, m)``."""
         h, m = state["h"], state["m"]
-        ev = outcome.info.get("ev") if outcome is not None else None
-        ev = ev if ev is not None else self.disc.evaluate(h, m, jacobian=False)
-        g = ev["g"]
+        f = self.disc.fields(h, m)
+        g = f["g"]
         mT = m[self.domain.mesh.t].mean(axis=0)
         point = {
             "h": h,
             "thickness": h - self.h0,
             "m": m,
             "support": self.h0,
-            "exchange": m * ev["Psi"] / self.nu,
+            "exchange": f["exchange"],
             "boundary": self._boundary_tags,
         }
         cell = {
             "slope": np.hypot(g[:, 0], g[:, 1]),
-            "psi": ev["psi"],
+            "psi": f["psi"],
             "flux": -mT[:, None] * g,
             "k": self.k,
         }
