@@ -44,6 +44,7 @@ import importlib.util
 import math
 import os
 import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -53,11 +54,16 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
-import femsand as fs
-from femsand.analysis.profiles import radial_l2_error, radial_profile, tail_length
-from femsand.mesh.p1 import p1_space
-from femsand.mesh.shapes import quarter_disk
-from femsand.models.bcre import BCREModel
+# the femsand of this checkout, not an installed one (as the other benchmarks do)
+_REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isdir(os.path.join(_REPO, "femsand")) and _REPO not in sys.path:
+    sys.path.insert(0, _REPO)
+
+import femsand as fs  # noqa: E402
+from femsand.analysis.profiles import radial_l2_error, radial_profile, tail_length  # noqa: E402
+from femsand.mesh.p1 import p1_space  # noqa: E402
+from femsand.mesh.shapes import quarter_disk  # noqa: E402
+from femsand.models.bcre import BCREModel  # noqa: E402
 
 REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "bcre_radial_reference.npz"
 T_END = math.pi / 3
