@@ -151,3 +151,49 @@ def test_third_model_gets_events_adaptive_steps_and_checkpoints(disc, tmp_path):
     np.testing.assert_allclose(res.h, ref.h, rtol=0, atol=1e-13)
     np.testing.assert_allclose(res.outflow, ref.outflow, rtol=0, atol=1e-13)
     assert len(res.snapshots) == 1
+
+
+class FragileHeatModel(HeatModel):
+    """The heat model whose solver 'fails' on steps longer than ``limit`` (a Newton
+    iteration that does not converge there)."""
+
+    def __init__(self, domain, limit):
+        super().__init__(domain)
+        self.limit = limit
+
+    def advance(self, state, t, dt, estimate=False):
+        if dt > self.limit:
+            return StepOutcome(state=state, converged=False, iterations=15)
+        return super().advance(state, t, dt, estimate)
+
+
+def test_a_failed_solve_caps_the_adaptive_steps(disc, monkeypatch, tmp_path):
+    import dataclasses
+
+    from femsand.run import engine, schedule
+
+    @dataclasses.dataclass
+    class Uncapped(schedule.AdaptiveSteps):
+        cap_fraction: float = 1e9
+
+    kw = dict(t_end=2.0, dt_max=0.5)
+    capped = run_model(FragileHeatModel(disc, limit=0.05), **kw)
+    # after the first failure no step goes beyond the cap again until it has relaxed
+    # above the limit: the failures stay few, and no accepted step is longer than the limit
+    assert np.diff(capped.times).max() <= 0.05 * (1 + 1e-12)
+    monkeypatch.setattr(engine, "AdaptiveSteps", Uncapped)
+    uncapped = run_model(FragileHeatModel(disc, limit=0.05), **kw)
+    assert capped.rejected < uncapped.rejected / 2, (capped.rejected, uncapped.rejected)
+    monkeypatch.undo()
+    # the cap is part of the checkpoint: a resumed run takes the same steps
+
+    def stop(t, h):
+        if t > 1.0:
+            raise KeyboardInterrupt
+
+    ck = str(tmp_path / "fragile.npz")
+    with pytest.raises(KeyboardInterrupt):
+        run_model(FragileHeatModel(disc, limit=0.05), **kw, checkpoint=ck, callback=stop)
+    res = run_model(FragileHeatModel(disc, limit=0.05), **kw, resume=ck)
+    np.testing.assert_allclose(res.times, capped.times, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(res.h, capped.h, rtol=0, atol=1e-13)

@@ -47,6 +47,7 @@ accumulates both, in total and per open boundary part.
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -119,6 +120,8 @@ class RunState:
     state: dict
     history: History
     step: float
+    #: the step-size cap of adaptive steps after a failed solve (inf: none)
+    step_cap: float = math.inf
     snapshots: list = field(default_factory=list)
     series: SeriesTracker | None = None
     finished: bool = False
@@ -140,6 +143,7 @@ class RunState:
             "model": np.array(type(self.model).__name__),
             "t": self.t,
             "step": self.step,
+            "step_cap": self.step_cap,
             "dt": np.nan if self.schedule.dt is None else self.schedule.dt,
         }
         data.update({f"state:{k}": v for k, v in self.state.items()})
@@ -221,7 +225,8 @@ def _restore(path, model, schedule: Schedule, parts: list[str], fresh: dict, pri
     entries = (
         list(zip(d["pvd_times"].tolist(), d["pvd_files"].tolist())) if "pvd_files" in d else None
     )
-    return state, history, snapshots, float(d["step"]), memory, entries
+    cap = float(d["step_cap"]) if "step_cap" in d else math.inf
+    return state, history, snapshots, (float(d["step"]), cap), memory, entries
 
 
 def _positive_int(v, name: str) -> int:
@@ -340,9 +345,12 @@ def run_model(
         pending = list(configs)
         entries = None
         if resume is not None:
-            (run.state, run.history, run.snapshots, run.step, memory, entries) = _restore(
+            (run.state, run.history, run.snapshots, steps, memory, entries) = _restore(
                 resume, model, schedule, parts, state, run.fingerprint
             )
+            run.step, run.step_cap = steps
+            if hasattr(control, "cap"):
+                control.cap = run.step_cap
             run.step = min(run.step, control.first()) if dt is not None else run.step
             tol = 1e-9 * run.step
             while pending and pending[0][0].time < run.t - tol:  # passed: applied already
@@ -444,6 +452,7 @@ def _integrate(run: RunState, pending, control, trackers, stops, dt, checkpoint)
         if not outcome.converged or (dt is None and outcome.error > 1.0):
             run.history.reject()
             run.step = control.rejected(tau, outcome.converged, outcome.error)
+            run.step_cap = getattr(control, "cap", math.inf)
             if run.step < dt_min:
                 note = run.try_save(checkpoint) if checkpoint else None  # the last good state
                 what = (
@@ -470,6 +479,7 @@ def _integrate(run: RunState, pending, control, trackers, stops, dt, checkpoint)
                 run.snapshots.append((t_new, *model.snapshot(run.state)))
             imark += 1
         run.step = control.accepted(run.step, tau, outcome.error, landed)
+        run.step_cap = getattr(control, "cap", math.inf)
         run.finished = imark == schedule.marks.size
         _notify(trackers, "after_step", run, checkpoint, outcome)
 

@@ -167,11 +167,19 @@ class AdaptiveSteps:
     ``[0.2, 4]``; after a rejection by :math:`\max(0.1, \min(0.5, 0.9/\sqrt e))`, and a
     step whose solver failed is retried with a quarter of the size.  (The square root:
     the estimate of backward Euler's local error is second order in the step.)
+
+    A step whose solver failed also caps the next steps at ``cap_fraction`` of its size;
+    the cap relaxes by ``cap_relax`` after every accepted step.  Without it a small
+    local error lets the size grow fourfold straight back into the failure (Fig. 3
+    case, nu = 0.01: a quarter of the attempts failed their Newton iteration).
     """
 
     dt0: float
     dt_max: float
     dt_min: float
+    cap_fraction: float = 0.8
+    cap_relax: float = 1.05
+    cap: float = math.inf
 
     def first(self) -> float:
         return self.dt0
@@ -180,9 +188,14 @@ class AdaptiveSteps:
         fac = 0.9 / math.sqrt(max(error, 1e-8))
         fac = 1.0 if 1.0 <= fac <= 1.2 else min(4.0, max(0.2, fac))
         # a step cut short to land on a mark does not shrink the next one
-        return min(self.dt_max, max(step, tau) * fac if landed else tau * fac)
+        new = min(self.dt_max, max(step, tau) * fac if landed else tau * fac)
+        if math.isfinite(self.cap):
+            new = min(new, max(self.cap_fraction * self.cap, tau))
+            self.cap *= self.cap_relax
+        return new
 
     def rejected(self, tau: float, converged: bool, error: float) -> float:
         if not converged:
+            self.cap = tau
             return 0.25 * tau
         return tau * max(0.1, min(0.5, 0.9 / math.sqrt(error)))
