@@ -349,8 +349,7 @@ def run_model(
                 resume, model, schedule, parts, state, run.fingerprint
             )
             run.step, run.step_cap = steps
-            if hasattr(control, "cap"):
-                control.cap = run.step_cap
+            control.cap = run.step_cap
             run.step = min(run.step, control.first()) if dt is not None else run.step
             tol = 1e-9 * run.step
             while pending and pending[0][0].time < run.t - tol:  # passed: applied already
@@ -452,7 +451,7 @@ def _integrate(run: RunState, pending, control, trackers, stops, dt, checkpoint)
         if not outcome.converged or (dt is None and outcome.error > 1.0):
             run.history.reject()
             run.step = control.rejected(tau, outcome.converged, outcome.error)
-            run.step_cap = getattr(control, "cap", math.inf)
+            run.step_cap = control.cap
             if run.step < dt_min:
                 note = run.try_save(checkpoint) if checkpoint else None  # the last good state
                 what = (
@@ -479,7 +478,7 @@ def _integrate(run: RunState, pending, control, trackers, stops, dt, checkpoint)
                 run.snapshots.append((t_new, *model.snapshot(run.state)))
             imark += 1
         run.step = control.accepted(run.step, tau, outcome.error, landed)
-        run.step_cap = getattr(control, "cap", math.inf)
+        run.step_cap = control.cap
         run.finished = imark == schedule.marks.size
         _notify(trackers, "after_step", run, checkpoint, outcome)
 

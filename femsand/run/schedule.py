@@ -147,6 +147,8 @@ class FixedSteps:
 
     dt: float
     dt_min: float
+    #: no cap after a failed solve (the interface of :class:`AdaptiveSteps`)
+    cap: float = math.inf
 
     def first(self) -> float:
         return self.dt
