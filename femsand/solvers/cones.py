@@ -53,8 +53,8 @@ def jnorm(v):
 class NTScaling:
     """Nesterov-Todd scaling W = eta [[w0, w1^T], [w1, I + w1 w1^T/(1+w0)]] of every cone.
 
-    Also holds lambda = W z = W^-1 s and the quantities of lambda that every step-length
-    computation needs.
+    Also holds lambda = W z = W^-1 s and sqrt(lambda^T J lambda).  Stored per cone: w1,
+    w0, 1/eta and those; everything else is recomputed block by block where it is needed.
     """
 
     def __init__(self, s, z):
