@@ -251,16 +251,22 @@ def test_jacobian_matches_finite_differences():
     m = np.abs(rng.standard_normal(D.N))
     F, dt = model.load(0.1), 0.01
     hn, mn = 0.9 * h, 0.5 * m
-    J = D.jacobian(dt, D.evaluate(h, m)).toarray()
-    x0, e = np.concatenate((h, m)), 1e-7
+    _check_jacobian(D, D.evaluate(h, m), h, m, hn, mn, dt, F)
+
+
+def _check_jacobian(D, ev, h, m, hn, mn, dt, F, e=1e-7):
+    """The assembled Newton matrix at (h, m) against central differences of the
+    residual, column by column."""
+    J = D.jacobian(dt, ev).toarray()
+    x0 = np.concatenate((h, m))
     Jfd = np.empty_like(J)
     for j in range(x0.size):
         cols = []
         for sgn in (1, -1):
             xs = x0.copy()
             xs[j] += sgn * e
-            ev = D.evaluate(xs[: D.N], xs[D.N :], jacobian=False)
-            cols.append(D.residual(xs[: D.N], xs[D.N :], hn, mn, dt, F, ev)[0])
+            evs = D.evaluate(xs[: D.N], xs[D.N :], jacobian=False)
+            cols.append(D.residual(xs[: D.N], xs[D.N :], hn, mn, dt, F, evs)[0])
         Jfd[:, j] = (cols[0] - cols[1]) / (2 * e)
     assert np.abs(J - Jfd).max() < 1e-7 * np.abs(J).max()
 
@@ -346,18 +352,7 @@ def test_jacobian_matches_finite_differences_with_dry_and_flat_triangles():
     hn, mn = 0.9 * h, 0.5 * m
     ev = D.evaluate(h, m)
     assert 0 < ev["act"].size < D.t.shape[0] and 0 < ev["mov"].size < D.t.shape[0]
-    J = D.jacobian(dt, ev).toarray()
-    x0, e = np.concatenate((h, m)), 1e-7
-    Jfd = np.empty_like(J)
-    for j in range(x0.size):
-        cols = []
-        for sgn in (1, -1):
-            xs = x0.copy()
-            xs[j] += sgn * e
-            evs = D.evaluate(xs[: D.N], xs[D.N :], jacobian=False)
-            cols.append(D.residual(xs[: D.N], xs[D.N :], hn, mn, dt, F, evs)[0])
-        Jfd[:, j] = (cols[0] - cols[1]) / (2 * e)
-    assert np.abs(J - Jfd).max() < 1e-7 * np.abs(J).max()
+    _check_jacobian(D, ev, h, m, hn, mn, dt, F)
 
 
 def test_newton_matrix_ordering_pairs_h_and_m_of_a_node():
