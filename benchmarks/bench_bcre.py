@@ -216,6 +216,19 @@ def baseline_discretisation(rev: str):
     return module.BCREDiscretisation
 
 
+def open_disc_model(dom, linear_solver: str = "direct") -> BCREModel:
+    """The BCRE model of the open-disc runs: nu = 0.05, lam = 0.005, k = 1, a disc source
+    of radius 0.05 and rate 1 at the centre."""
+    return BCREModel(
+        dom,
+        k=1.0,
+        nu=0.05,
+        lam=0.005,
+        source=fs.DiskSource((0.0, 0.0), radius=0.05, rate=1.0),
+        linear_solver=linear_solver,
+    )
+
+
 def disc_run(dom, solver: str, baseline=None) -> dict:
     """The model of the open-disc growth run with one linear solver.
 
@@ -223,14 +236,7 @@ def disc_run(dom, solver: str, baseline=None) -> dict:
     in a nested-dissection order; ``direct-baseline``: SuperLU on the Newton matrices
     of the discretisation class ``baseline`` (an earlier revision's)."""
     name = "direct" if solver.startswith("direct") else solver
-    model = BCREModel(
-        dom,
-        k=1.0,
-        nu=0.05,
-        lam=0.005,
-        source=fs.DiskSource((0.0, 0.0), radius=0.05, rate=1.0),
-        linear_solver=name,
-    )
+    model = open_disc_model(dom, name)
     model.prune = solver != "direct-unpruned"
     model.nested_dissection = solver == "direct-nd"
     if solver == "direct-baseline":

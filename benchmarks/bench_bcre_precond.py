@@ -22,6 +22,8 @@ Run:  python benchmarks/bench_bcre_precond.py --sizes 10k,41k --t 0.15
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
 import numpy as np
@@ -30,22 +32,21 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from threadpoolctl import threadpool_limits
 
-import femsand as fs
-from femsand.models.bcre import BCREModel
+# the femsand of this checkout, not an installed one (as the other benchmarks do)
+_REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isdir(os.path.join(_REPO, "femsand")) and _REPO not in sys.path:
+    sys.path.insert(0, _REPO)
+
+from bench_bcre import open_disc_model  # noqa: E402
+
+import femsand as fs  # noqa: E402
 
 DISC_H = {"10k": 0.04, "41k": 0.02, "164k": 0.01}
 
 
 def newton_system(size: str, t: float):
     dom = fs.Domain.disk(radius=1.5, h=DISC_H[size])
-    model = BCREModel(
-        dom,
-        k=1.0,
-        nu=0.05,
-        lam=0.005,
-        source=fs.DiskSource((0.0, 0.0), radius=0.05, rate=1.0),
-        linear_solver="direct",
-    )
+    model = open_disc_model(dom)
     res = model.run(t_end=t)
     D = model.disc
     dt = float(res.step_sizes[-1])

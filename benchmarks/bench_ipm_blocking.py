@@ -78,16 +78,7 @@ def blocking_solve(problem):
     max_step = cones.NTScaling.max_step
 
     def recording(self, *ds):
-        il = 1.0 / self.lnrm
-        l0, lx, ly = self.lam[0] * il, self.lam[1] * il, self.lam[2] * il
-        ql = 1.0 / (1.0 + l0)
-        worst = None
-        for d in ds:
-            dd = lx * d[1] + ly * d[2]
-            rho0 = l0 * d[0] - dd
-            t = dd * ql - d[0]
-            r = (np.sqrt((t * lx + d[1]) ** 2 + (t * ly + d[2]) ** 2) - rho0) * il
-            worst = r if worst is None else np.maximum(worst, r)
+        worst = self.step_ratios(ds) if ds else None
         # a step limited below 1 by a few cones (not the uniform end game)
         if worst is not None and worst.max() > 1.0:
             blk = np.flatnonzero(worst >= 0.5 * worst.max())

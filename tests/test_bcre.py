@@ -164,7 +164,6 @@ def test_quasistationary_model_is_the_small_lambda_limit():
     assert dist(large.h, q.h) > dist(small.h, q.h)  # and lam = 1e-2 is farther away
 
 
-# ---------------------------------------------------------------------------- numerics
 # ---------------------------------------------------------------------------- linear solvers
 def _small_growth(linear_solver, **kw):
     dom = quarter_disk(1.0, 0.08, h_center=0.025, r_center=0.06)
@@ -237,6 +236,7 @@ def test_auto_uses_the_direct_solver_on_small_meshes(coarse_disk):
     assert BCREModel(coarse_disk, source=1.0).linear_method == "direct"
 
 
+# ---------------------------------------------------------------------------- numerics
 def test_jacobian_matches_finite_differences():
     dom = quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)
     model = BCREModel(

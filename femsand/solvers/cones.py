@@ -153,36 +153,45 @@ class NTScaling:
             o2 *= e2
         return out
 
+    def step_ratios(self, ds, b=slice(None)):
+        """Per cone of the slice ``b``: the largest ``1 / alpha_max`` over the directions
+        ``ds``, where ``alpha_max`` is the longest step with lambda + alpha d in the cone
+        (zero or negative where no step leaves it)."""
+        # lambda normalised to the unit hyperboloid
+        il = 1.0 / self.lnrm[b]
+        l0, lx, ly = self.lam[0, b] * il, self.lam[1, b] * il, self.lam[2, b] * il
+        ql = l0 + 1.0
+        np.reciprocal(ql, out=ql)
+        out = None
+        for d in ds:
+            # Lorentz boost taking lambda/|lambda|_J to e applied to d: e + alpha rho
+            # must stay in the cone, i.e. alpha (|rho_1| - rho_0) <= 1
+            d0, d1, d2 = d[0, b], d[1, b], d[2, b]
+            dd = lx * d1
+            dd += ly * d2
+            rho0 = l0 * d0
+            rho0 -= dd
+            dd *= ql
+            dd -= d0
+            r1 = dd * lx
+            r1 += d1
+            dd *= ly
+            dd += d2
+            r1 *= r1
+            dd *= dd
+            r1 += dd
+            np.sqrt(r1, out=r1)
+            r1 -= rho0
+            r1 *= il
+            out = r1 if out is None else np.maximum(out, r1, out=out)
+        return out
+
     def max_step(self, *ds):
         """Largest alpha with lambda + alpha d in every cone, for each d (inf if none)."""
         m = 0.0
-        for b in blocks(self.lnrm.size):
-            # lambda normalised to the unit hyperboloid
-            il = 1.0 / self.lnrm[b]
-            l0, lx, ly = self.lam[0, b] * il, self.lam[1, b] * il, self.lam[2, b] * il
-            ql = l0 + 1.0
-            np.reciprocal(ql, out=ql)
-            for d in ds:
-                # Lorentz boost taking lambda/|lambda|_J to e applied to d: e + alpha rho
-                # must stay in the cone, i.e. alpha (|rho_1| - rho_0) <= 1
-                d0, d1, d2 = d[0, b], d[1, b], d[2, b]
-                dd = lx * d1
-                dd += ly * d2
-                rho0 = l0 * d0
-                rho0 -= dd
-                dd *= ql
-                dd -= d0
-                r1 = dd * lx
-                r1 += d1
-                dd *= ly
-                dd += d2
-                r1 *= r1
-                dd *= dd
-                r1 += dd
-                np.sqrt(r1, out=r1)
-                r1 -= rho0
-                r1 *= il
-                m = max(m, float(r1.max(initial=0.0)))
+        if ds:
+            for b in blocks(self.lnrm.size):
+                m = max(m, float(self.step_ratios(ds, b).max(initial=0.0)))
         return 1.0 / m if m > 0 else np.inf
 
 
