@@ -236,6 +236,7 @@ def solve_ipm(
     warm_kappa: float = 3.0,
     warm_shift: float = 1e-2,
     warm_shift_max: float = 0.1,
+    start: tuple | None = None,
     verbose: bool = False,
 ) -> ProjectionSolution:
     """Solve the projection step with a structure-exploiting primal-dual interior-point method.
@@ -317,6 +318,12 @@ def solve_ipm(
         The shifted start: the previous solution with ``s_T`` and ``z_T`` pushed into their
         cones by ``warm_shift`` times the cold start's scale (``area k`` and ``zeta``); a
         candidate if its dual residual for the new problem is below ``warm_shift_max``.
+    start : tuple of ndarray, optional
+        An explicit starting point ``(x, s, z)``, ``s`` and ``z`` of shape (3, T) strictly
+        inside their cones (e.g. a coarse iterate carried to this mesh by
+        :func:`femsand.solvers.nested.prolong_iterate`); it replaces the start
+        ``warm_start`` would choose (``warm`` still lends its factorisation pattern).
+        ``residuals["warm_start"]`` is then ``"given"``.
     factorization : {"auto", "cholmod", "cvxopt", "sksparse", "superlu"}, optional
         Sparse factorisation of H.  "auto" takes CHOLMOD when available.
     step_fraction : float, optional
@@ -404,7 +411,14 @@ def solve_ipm(
     # ---- starting point ------------------------------------------------------------
     x = s = z = None
     warm_level, how = np.nan, "cold"
-    if warm_start == "iterate":
+    if start is not None:
+        x, s, z = (np.array(v, dtype=float) for v in start)
+        if x.shape != (n,) or s.shape != (3, T) or z.shape != (3, T):
+            raise ValueError("start needs x of shape (n,) and s, z of shape (3, T)")
+        if not (np.all(s[0] > np.hypot(s[1], s[2])) and np.all(z[0] > np.hypot(z[1], z[2]))):
+            raise ValueError("start: s and z must lie strictly inside their cones")
+        how = "given"
+    elif warm_start == "iterate":
         start = _warm_point(
             warm_state(warm), problem, cmap, newton, warm_kappa, warm_shift, warm_shift_max
         )

@@ -1,0 +1,305 @@
+"""Coarse-to-fine starts of the interior point on nested meshes of the walled bin.
+
+The walled bin of ``bench_conic.py`` (disc source at (0.6, 0.4), k = 0.8, open top, dt 0.1)
+on a chain of nested meshes: a gmsh mesh of about 1k triangles (``--base-h``, twice the
+4k mesh size of ``bench_conic.py``) refined uniformly 1, 2, 3, 4 times (4k, 16k, 65k,
+262k).  At each size in ``--sizes`` the run is made on the whole mesh (package defaults,
+warm starts between the steps) and the projection problems of the steps in ``--at`` are
+solved again:
+
+* ``cold``: from the cold start;
+* ``n@L``: from the iterate of the Galerkin coarse problem (one level coarser,
+  ``M_c = P^T M P``, ``b_c = P^T b``: the fine problem restricted to the coarse P1
+  functions, :mod:`femsand.solvers.nested`) at relative gap and residuals ``L``, carried
+  to the fine mesh (``x`` interpolated, ``s = h - A x``, ``z`` smoothed: coarse nodal
+  means interpolated, ``prolong_iterate(dual="smooth")``) and passed as ``start``;
+* ``r@L``: the same recursively: the coarsest (1k) problem from its cold start, each finer
+  one from the coarser iterate at level ``L``.
+
+For each start: fine iterations and the cost-weighted total ``sum over levels of
+iterations x (level triangles / fine triangles)``, where a coarse level counts the
+iterations up to the iterate handed on.  ``dres0``: the carried start's (L = 1e-3)
+relative dual residual on the fine problem, smoothed ``z`` and ``z`` of the parent (the
+run's warm start would take a stored iterate only below ``warm_kappa L = 3 L`` and a
+shifted solution below ``warm_shift_max = 0.1``).  ``edge`` columns: where the cones
+limiting the steps lie (as in ``bench_ipm_blocking.py``, records of fewer than 1 % of the
+cones within a factor 2 of the limiting one): the largest median distance of the
+blocking cones of a step from the converged edge of the flowing region, in fine mesh
+sizes.
+
+1 BLAS thread.  Usage::
+
+    python benchmarks/bench_ipm_nested.py                       # 16k, 65k
+    python benchmarks/bench_ipm_nested.py --sizes 4k,16k --at 2,5 --steps 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+_REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isdir(os.path.join(_REPO, "femsand")) and _REPO not in sys.path:
+    sys.path.insert(0, _REPO)
+
+from bench_conic import BASE_H, limit_threads  # noqa: E402
+from bench_ipm_blocking import centroids, classify  # noqa: E402
+
+LEVEL = {"1k": 0, "4k": 1, "16k": 2, "65k": 3, "262k": 4}
+GAPS = (1e-2, 1e-3, 1e-4)
+
+
+def chain(base_h: float, top: int):
+    """Models (whole mesh, package defaults) on the nested meshes 0..top and the maps
+    between consecutive ones."""
+    import femsand as fs
+    from femsand.solvers.nested import nested_map
+
+    base = fs.Domain.rectangle((0.0, 0.0), (2.0, 1.0), h=base_h, open="top")
+    kw = dict(k=0.8, support=0.0, source=fs.DiskSource((0.6, 0.4), 0.1, 1.0))
+    models = [
+        fs.VariationalModel(base.refined(i), solver="ipm", region="whole", **kw)
+        for i in range(top + 1)
+    ]
+    maps = [None] + [
+        nested_map(
+            models[i - 1].domain.mesh,
+            models[i].domain.mesh,
+            models[i - 1].free,
+            models[i].free,
+            models[i - 1].h0,
+        )
+        for i in range(1, top + 1)
+    ]
+    return models, maps
+
+
+def capture(model, steps: int, dt: float = 0.1):
+    """The run's projection problems and warm iterations per step."""
+    from femsand.models import variational
+
+    problems, iters = [], []
+    solve = variational.BACKENDS["ipm"]
+
+    def recording(problem, **opts):
+        sol = solve(problem, **opts)
+        problems.append(problem)
+        iters.append(sol.iterations)
+        return sol
+
+    variational.BACKENDS["ipm"] = recording
+    try:
+        model.run(steps * dt, dt)
+    finally:
+        variational.BACKENDS["ipm"] = solve
+    return problems, iters
+
+
+def first_below(hist, level: float) -> int:
+    """Iteration at which the solve first had gap and residuals below ``level``."""
+    for i, r in enumerate(hist):
+        if i > 0 and max(r) <= level:
+            return i
+    return len(hist) - 1
+
+
+class Blocking:
+    """Records the blocking cones of every step-length computation while active."""
+
+    def __enter__(self):
+        from femsand.solvers import cones
+
+        self.records = []
+        self._orig = cones.NTScaling.max_step
+        orig, records = self._orig, self.records
+
+        def recording(W, *ds):
+            worst = W.step_ratios(ds) if ds else None
+            if worst is not None and worst.max() > 1.0:
+                blk = np.flatnonzero(worst >= 0.5 * worst.max())
+                if blk.size <= 0.01 * worst.size:
+                    records.append(blk)
+            return orig(W, *ds)
+
+        cones.NTScaling.max_step = recording
+        return self
+
+    def __exit__(self, *exc):
+        from femsand.solvers import cones
+
+        cones.NTScaling.max_step = self._orig
+
+
+def edge_distance(problem, sol, records, hmesh) -> float:
+    """Largest (over the records) median distance of the blocking cones from the
+    converged edge of the flowing region, in mesh sizes."""
+    from scipy.spatial import cKDTree
+
+    if not records:
+        return float("nan")
+    _, edge = classify(problem, sol)
+    c = centroids(problem)
+    if not edge.any():
+        return float("nan")
+    tree = cKDTree(c[edge])
+    return max(float(np.median(tree.query(c[r])[0])) for r in records) / hmesh
+
+
+def solve(problem, **opts):
+    from femsand.solvers.ipm import solve_ipm
+
+    return solve_ipm(problem, **opts)
+
+
+def nested_solves(problem_f, models, maps, level: int, hmesh: float):
+    """Two-level and recursive starts of one fine problem: dict of results."""
+    from femsand.solvers.nested import coarse_problem, prolong_iterate
+
+    out = {}
+    T = problem_f.ntri
+    # the chain of Galerkin coarse problems down to the coarsest mesh
+    probs = {level: problem_f}
+    for lv in range(level, 0, -1):
+        probs[lv - 1] = coarse_problem(probs[lv], models[lv - 1].problem, maps[lv])
+    cs = solve(probs[level - 1], warm_levels=GAPS)
+    st = cs.state
+    Mx = problem_f.M
+    for i, L in enumerate(st["warm_levels"]):
+        xf, sf, zf = prolong_iterate(problem_f, maps[level], st["warm_x"][i], st["warm_z"][i])
+        r = Mx @ xf - problem_f.b
+        from femsand.solvers.cones import ConeMap
+
+        cm = ConeMap(problem_f)
+        nrm = max(np.linalg.norm(problem_f.b), np.linalg.norm(Mx @ xf))
+        dres0 = np.linalg.norm(r + cm.transpose(zf)) / nrm
+        zp = prolong_iterate(problem_f, maps[level], st["warm_x"][i], st["warm_z"][i], "parent")[2]
+        dres_p = np.linalg.norm(r + cm.transpose(zp)) / nrm
+        with Blocking() as blk:
+            fs_ = solve(problem_f, start=(xf, sf, zf))
+        nc = first_below(st["history"], L)
+        out[("n", L)] = dict(
+            fine=fs_.iterations,
+            cost=fs_.iterations + nc * probs[level - 1].ntri / T,
+            dres0=dres0,
+            dres_p=dres_p,
+            edge=edge_distance(problem_f, fs_, blk.records, hmesh),
+            x=fs_.x,
+        )
+    # recursive: the coarsest cold, each finer one from the coarser iterate at level L
+    for L in GAPS:
+        cost = 0.0
+        prev = None
+        for lv in range(0, level + 1):
+            p = probs[lv]
+            if prev is None:
+                s = solve(p, warm_levels=(L,))
+            else:
+                start = prolong_iterate(p, maps[lv], prev[0], prev[1])
+                if lv == level:
+                    with Blocking() as blk:
+                        s = solve(p, start=start)
+                else:
+                    s = solve(p, start=start, warm_levels=(L,))
+            if lv < level:
+                nl = first_below(s.state["history"], L)
+                cost += nl * p.ntri / T
+                prev = (s.state["warm_x"][0], s.state["warm_z"][0])
+            else:
+                cost += s.iterations
+                out[("r", L)] = dict(
+                    fine=s.iterations,
+                    cost=cost,
+                    edge=edge_distance(p, s, blk.records, hmesh),
+                    x=s.x,
+                )
+    return out
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="16k,65k")
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--at", default="2,5,10,15,20", help="steps (1-based) solved again")
+    ap.add_argument("--base-h", type=float, default=2 * BASE_H["bin"])
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    limit_threads(args.threads)
+    at = [int(a) for a in args.at.split(",")]
+    sizes = args.sizes.split(",")
+    print(
+        f"bench_ipm_nested: {' '.join(sys.argv)}; "
+        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; load {os.getloadavg()[0]:.2f}"
+    )
+    models, maps = chain(args.base_h, max(LEVEL[s] for s in sizes))
+    print("meshes: " + ", ".join(f"{m.problem.ntri}" for m in models) + " triangles")
+    gl = [f"{L:.0e}" for L in GAPS]
+    hdr = (
+        f"{'tri':>7s} {'step':>4s} {'cold':>4s} {'run':>4s} | "
+        + " ".join(f"{'n@' + g:>8s}" for g in gl)
+        + " | "
+        + " ".join(f"{'r@' + g:>8s}" for g in gl)
+        + " | "
+        + " ".join(f"{'cost n@' + g:>12s}" for g in gl)
+        + " "
+        + " ".join(f"{'cost r@' + g:>12s}" for g in gl)
+        + " | "
+        + f"{'dres0 sm':>8s} {'parent':>6s}"
+        + f" | {'edge cold':>9s} {'edge n':>6s} {'edge r':>6s} | {'dx':>7s} {'s':>6s}"
+    )
+    print(hdr)
+    print("-" * len(hdr))
+    for size in sizes:
+        lv = LEVEL[size]
+        t0 = time.perf_counter()
+        model = models[lv]
+        problems, iters = capture(model, max(args.steps, max(at)))
+        hmesh = model.domain.mesh_size
+        for step in at:
+            p = problems[step - 1]
+            with Blocking() as blk:
+                cold = solve(p, warm_start=False)
+            ec = edge_distance(p, cold, blk.records, hmesh)
+            res = nested_solves(p, models, maps, lv, hmesh)
+            dx = max(float(np.abs(r["x"] - cold.x).max()) for r in res.values()) / max(
+                float(np.abs(cold.x).max()), 1e-300
+            )
+            n_edge = np.nanmax([res[("n", L)]["edge"] for L in GAPS])
+            r_edge = np.nanmax([res[("r", L)]["edge"] for L in GAPS])
+            print(
+                f"{p.ntri:7d} {step:4d} {cold.iterations:4d} {iters[step - 1]:4d} | "
+                + " ".join(f"{res[('n', L)]['fine']:8d}" for L in GAPS)
+                + " | "
+                + " ".join(f"{res[('r', L)]['fine']:8d}" for L in GAPS)
+                + " | "
+                + " ".join(f"{res[('n', L)]['cost']:12.1f}" for L in GAPS)
+                + " "
+                + " ".join(f"{res[('r', L)]['cost']:12.1f}" for L in GAPS)
+                + " | "
+                + f"{res[('n', 1e-3)]['dres0']:8.2f} {res[('n', 1e-3)]['dres_p']:6.2f}"
+                + f" | {ec:9.1f} {n_edge:6.1f} {r_edge:6.1f} | {dx:7.1e} "
+                f"{time.perf_counter() - t0:6.1f}",
+                flush=True,
+            )
+        print(
+            f"{'':7s} mean run (warm) iterations over the {len(iters)} steps: "
+            f"{np.mean(iters):.1f}, max {max(iters)}",
+            flush=True,
+        )
+    print(
+        "cold / run: fine iterations from the cold start / in the run (warm start); n@L: "
+        "fine iterations from the two-level nested start at level L; r@L: recursive (from "
+        "the 1k mesh); cost: sum over levels of iterations x triangles / fine triangles; "
+        "dres0 sm / parent: relative dual residual of the carried start (L = 1e-3) with the "
+        "smoothed z / the parent's z; edge: largest median distance "
+        "of the blocking cones from the converged edge of the flowing region (mesh sizes; "
+        "n, r: the largest over the levels L); dx: largest max-norm difference of the nested "
+        "answers from the cold one, relative to max|x|"
+    )
+
+
+if __name__ == "__main__":
+    main()

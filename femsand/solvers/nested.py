@@ -1,0 +1,175 @@
+"""Nested meshes: the projection problem of a fine mesh restricted to its coarse parent,
+and interior-point iterates carried from the coarse problem to the fine one.
+
+A uniform refinement (:meth:`femsand.Domain.refined`) splits every triangle into four, so a
+P1 function on the coarse mesh is a P1 function on the fine one (``u_f = P u_c``) and each
+child triangle has its parent's gradient.  Restricted to that subspace, the fine problem
+``min 1/2 x^T M x - b^T x`` over ``|g_T(x)| <= k_T`` is the *Galerkin coarse problem*
+``M_c = P^T M P``, ``b_c = P^T (b - M p_0)`` with the coarse gradients: its constraints are
+the fine ones, one per parent instead of four equal ones per parent.
+
+An interior-point iterate ``(x, s, z)`` of the coarse problem maps to a strictly interior
+fine point: ``x_f = P x_c + p_0``, ``s_f = h_f - A_f x_f`` (each child's cone vector is
+``a_T (k_T, g_T)``, a quarter of its parent's) and ``z`` (the multiplier is a flux, not
+area-weighted) either
+
+* ``"parent"``: each child's that of its parent.  Then ``P^T A_f^T z_f = A_c^T z_c``, the
+  restriction of the fine dual residual is the coarse one, and ``s_f^T z_f = s_c^T z_c``:
+  the duality gap is kept, its mean per cone divided by four.  But the jumps of ``z``
+  across the coarse edges leave at every new (mid-edge) node a dual residual of order
+  ``h |[z]|`` against a load of order ``h^2``: on the walled bin the relative dual residual
+  of the start was 4.6 at 4k and 8-10 at 16k triangles, and the fine solve stalled;
+* ``"smooth"`` (default): the coarse ``z`` averaged to the coarse nodes (area-weighted),
+  interpolated to the fine nodes and averaged to each fine triangle.  Each ``z_T`` is a
+  convex combination of coarse cone vectors, so it stays in the interior of the cone; the
+  relative dual residual of the start was 0.2-0.35 on the same problems.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from femsand.solvers.projection import ProjectionProblem
+
+__all__ = ["NestedMap", "nested_map", "coarse_problem", "prolong_iterate"]
+
+
+@dataclass
+class NestedMap:
+    """How a fine mesh sits in its coarse parent (one uniform refinement).
+
+    Attributes
+    ----------
+    parent : ndarray of int, shape (T_f,)
+        Coarse triangle containing each fine triangle.
+    P : scipy.sparse.csr_matrix, shape (N_f, N_c)
+        Nodal interpolation of coarse P1 functions on the fine mesh.
+    Pff : scipy.sparse.csr_matrix, shape (n_f, n_c)
+        Its block from the coarse free nodes to the fine free nodes.
+    p0 : ndarray, shape (n_f,)
+        Fine free values of the coarse Dirichlet data (``P`` applied to the coarse
+        fixed values).
+    S : scipy.sparse.csr_matrix, shape (T_f, T_c)
+        Smoothing of per-triangle coarse fields: area-weighted mean at the coarse nodes,
+        interpolated to the fine nodes, mean over each fine triangle's nodes (non-negative
+        weights summing to one).
+    """
+
+    parent: np.ndarray
+    P: sp.csr_matrix
+    Pff: sp.csr_matrix
+    p0: np.ndarray
+    S: sp.csr_matrix
+
+
+def nested_map(coarse_mesh, fine_mesh, coarse_free, fine_free, coarse_fixed_values=None):
+    """The :class:`NestedMap` of ``fine_mesh = coarse_mesh.refined()``.
+
+    Parameters
+    ----------
+    coarse_mesh, fine_mesh : skfem.MeshTri
+        The fine mesh must be one uniform refinement of the coarse one (scikit-fem's
+        ordering: child ``j`` of coarse triangle ``i`` is fine triangle ``j T_c + i``;
+        checked).
+    coarse_free, fine_free : ndarray of int
+        Free (non-Dirichlet) nodes of either mesh.
+    coarse_fixed_values : ndarray, shape (N_c,), optional
+        Nodal values whose fixed-node part is the Dirichlet data (zero if omitted).
+
+    Returns
+    -------
+    NestedMap
+
+    Raises
+    ------
+    ValueError
+        If the fine mesh is not a uniform refinement of the coarse one in that ordering.
+    """
+    pc, tc = coarse_mesh.p, coarse_mesh.t
+    pf, tf = fine_mesh.p, fine_mesh.t
+    Tc, Tf = tc.shape[1], tf.shape[1]
+    if Tf != 4 * Tc:
+        raise ValueError(f"{Tf} fine triangles are not 4 x {Tc} coarse ones")
+    parent = np.tile(np.arange(Tc), 4)
+    # one fine triangle per fine node, and the node's barycentric coordinates in its parent
+    tri_of = np.empty(pf.shape[1], dtype=np.int64)
+    tri_of[tf.ravel()] = np.repeat(np.arange(Tf)[None, :], 3, axis=0).ravel()
+    par = parent[tri_of]
+    a, b, c = (pc[:, tc[i, par]] for i in range(3))
+    d = pf - a
+    e1, e2 = b - a, c - a
+    det = e1[0] * e2[1] - e1[1] * e2[0]
+    l1 = (d[0] * e2[1] - d[1] * e2[0]) / det
+    l2 = (e1[0] * d[1] - e1[1] * d[0]) / det
+    lam = np.vstack((1.0 - l1 - l2, l1, l2))
+    if lam.min() < -1e-9 or lam.max() > 1 + 1e-9:
+        raise ValueError("the fine mesh is not a uniform refinement of the coarse mesh")
+    lam[np.abs(lam) < 1e-12] = 0.0
+    rows = np.repeat(np.arange(pf.shape[1])[None, :], 3, axis=0)
+    P = sp.csr_matrix(
+        (lam.ravel(), (rows.ravel(), tc[:, par].ravel())), shape=(pf.shape[1], pc.shape[1])
+    )
+    P.eliminate_zeros()
+    Pf = P[fine_free]
+    Pff = Pf[:, coarse_free].tocsr()
+    fixed_c = np.setdiff1d(np.arange(pc.shape[1]), coarse_free)
+    if coarse_fixed_values is None or fixed_c.size == 0:
+        p0 = np.zeros(len(fine_free))
+    else:
+        p0 = Pf[:, fixed_c] @ np.asarray(coarse_fixed_values, dtype=float)[fixed_c]
+    # coarse triangles -> coarse nodes (area-weighted mean) -> fine nodes -> fine triangles
+    Nc = pc.shape[1]
+    area = 0.5 * np.abs(
+        (pc[0, tc[1]] - pc[0, tc[0]]) * (pc[1, tc[2]] - pc[1, tc[0]])
+        - (pc[0, tc[2]] - pc[0, tc[0]]) * (pc[1, tc[1]] - pc[1, tc[0]])
+    )
+    cols = np.repeat(np.arange(Tc)[None, :], 3, axis=0).ravel()
+    node_avg = sp.csr_matrix((np.tile(area, 3), (tc.ravel(), cols)), shape=(Nc, Tc))
+    node_avg = sp.diags(1.0 / np.asarray(node_avg.sum(axis=1)).ravel()) @ node_avg
+    rows = np.repeat(np.arange(Tf)[None, :], 3, axis=0).ravel()
+    tri_avg = sp.csr_matrix(
+        (np.full(3 * Tf, 1.0 / 3.0), (rows, tf.ravel())), shape=(Tf, pf.shape[1])
+    )
+    S = (tri_avg @ P @ node_avg).tocsr()
+    return NestedMap(parent=parent, P=P, Pff=Pff, p0=np.asarray(p0, dtype=float), S=S)
+
+
+def coarse_problem(fine: ProjectionProblem, template: ProjectionProblem, nmap: NestedMap):
+    """The Galerkin coarse problem of ``fine``: ``M_c = P^T M P``, ``b_c = P^T (b - M p_0)``,
+    the gradient operators, ``c`` and areas of ``template`` (the coarse mesh's problem) and
+    ``k`` the smallest of each parent's children.
+
+    Returns
+    -------
+    ProjectionProblem
+    """
+    Pff = nmap.Pff
+    Mc = (Pff.T @ fine.M @ Pff).tocsr()
+    bc = Pff.T @ (fine.b - fine.M @ nmap.p0)
+    kc = np.full(template.ntri, np.inf)
+    np.minimum.at(kc, nmap.parent, fine.k)
+    return dataclasses.replace(template, M=Mc, b=np.asarray(bc, dtype=float), k=kc)
+
+
+def prolong_iterate(fine: ProjectionProblem, nmap: NestedMap, x, z, dual: str = "smooth"):
+    """The fine interior-point start ``(x_f, s_f, z_f)`` of a coarse iterate ``(x, z)``
+    (``z`` of shape (3, T_c)); ``s_f = h_f - A_f x_f`` and ``z_f`` of shape (3, T_f),
+    ``dual`` ``"smooth"`` or ``"parent"`` (see the module notes)."""
+    xf = nmap.Pff @ np.asarray(x, dtype=float) + nmap.p0
+    g = fine.gradients(xf)
+    sf = np.empty((3, fine.ntri))
+    sf[0] = fine.area * fine.k
+    sf[1] = fine.area * g[:, 0]
+    sf[2] = fine.area * g[:, 1]
+    z = np.asarray(z, dtype=float)
+    if dual == "parent":
+        zf = z[:, nmap.parent].copy()
+    elif dual == "smooth":
+        zf = np.vstack([nmap.S @ z[i] for i in range(3)])
+    else:
+        raise ValueError(f"dual must be 'smooth' or 'parent', got {dual!r}")
+    return xf, sf, zf
