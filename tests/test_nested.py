@@ -1,0 +1,120 @@
+"""Tests of :mod:`femsand.solvers.nested`: the Galerkin coarse problem of a uniformly
+refined mesh and interior-point starts carried from it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from skfem import MeshTri
+
+import femsand as fs
+from femsand.models import variational
+from femsand.solvers.cones import ConeMap
+from femsand.solvers.ipm import solve_ipm
+from femsand.solvers.nested import coarse_problem, nested_map, prolong_iterate
+
+
+def _bin(refine: int):
+    mesh = MeshTri.init_tensor(np.linspace(0.0, 2.0, 15), np.linspace(0.0, 1.0, 8))
+    dom = fs.Domain(mesh, open=lambda x, y: y > 1 - 1e-9).refined(refine)
+    src = fs.DiskSource((0.6, 0.4), 0.15, 1.0)
+    return fs.VariationalModel(dom, k=0.8, source=src, solver="ipm", region="whole")
+
+
+@pytest.fixture(scope="module")
+def nested_bin():
+    """(coarse model, fine model, map, the fine problem of the 4th step of a run)."""
+    coarse, fine = _bin(0), _bin(1)
+    nmap = nested_map(coarse.domain.mesh, fine.domain.mesh, coarse.free, fine.free, coarse.h0)
+    problems = []
+    solve = variational.BACKENDS["ipm"]
+
+    def recording(problem, **opts):
+        problems.append(problem)
+        return solve(problem, **opts)
+
+    variational.BACKENDS["ipm"] = recording
+    try:
+        fine.run(0.4, 0.1)
+    finally:
+        variational.BACKENDS["ipm"] = solve
+    return coarse, fine, nmap, problems[-1]
+
+
+def test_map_interpolates_and_keeps_gradients(nested_bin):
+    coarse, fine, nmap, pf = nested_bin
+    pc_, pf_ = coarse.domain.mesh.p, fine.domain.mesh.p
+    # P1 interpolation reproduces linear functions exactly
+    u = 0.3 + 1.7 * pc_[0] - 0.4 * pc_[1]
+    assert np.allclose(nmap.P @ u, 0.3 + 1.7 * pf_[0] - 0.4 * pf_[1], atol=1e-13)
+    # each child triangle has its parent's gradient
+    x = np.random.default_rng(0).standard_normal(coarse.free.size)
+    gf = pf.gradients(nmap.Pff @ x + nmap.p0)
+    gc = coarse.problem.gradients(x)
+    assert np.max(np.abs(gf - gc[nmap.parent])) <= 1e-11 * np.max(np.abs(gc))
+    # the smoothing weights are convex combinations
+    assert nmap.S.min() >= 0
+    assert np.allclose(np.asarray(nmap.S.sum(axis=1)).ravel(), 1.0)
+
+
+def test_coarse_problem_is_the_restriction(nested_bin):
+    coarse, fine, nmap, pf = nested_bin
+    pc = coarse_problem(pf, coarse.problem, nmap)
+    x = np.random.default_rng(1).standard_normal(pc.n)
+    xf = nmap.Pff @ x + nmap.p0
+    jf = 0.5 * xf @ (pf.M @ xf) - pf.b @ xf
+    jc = 0.5 * x @ (pc.M @ x) - pc.b @ x
+    # equal up to the constant of the Dirichlet part (zero here: support 0)
+    assert abs(jf - jc) <= 1e-12 * max(abs(jf), 1.0)
+    assert np.all(pc.k == 0.8)
+
+
+def test_prolonged_iterate_is_interior_with_the_coarse_gap(nested_bin):
+    coarse, fine, nmap, pf = nested_bin
+    pc = coarse_problem(pf, coarse.problem, nmap)
+    st = solve_ipm(pc, warm_levels=(1e-3,)).state
+    xc, zc = st["warm_x"][0], st["warm_z"][0]
+    sc = ConeMap(pc).h - ConeMap(pc).apply(xc)
+    for dual in ("parent", "smooth"):
+        xf, sf, zf = prolong_iterate(pf, nmap, xc, zc, dual)
+        assert np.all(sf[0] > np.hypot(sf[1], sf[2]))
+        assert np.all(zf[0] > np.hypot(zf[1], zf[2]))
+        # primal feasible: s = h - A x
+        assert np.allclose(sf, ConeMap(pf).h - ConeMap(pf).apply(xf), rtol=0, atol=1e-15)
+    xf, sf, zf = prolong_iterate(pf, nmap, xc, zc, "parent")
+    # every child's cone vector is a quarter of its parent's, z its parent's: the gap is
+    # kept, its mean per cone divided by four
+    assert np.allclose(sf, sc[:, nmap.parent] / 4, rtol=1e-12, atol=1e-16)
+    assert np.vdot(sf, zf) == pytest.approx(np.vdot(sc, zc), rel=1e-12)
+    # and the restriction of the fine dual residual is the coarse one
+    rf = pf.M @ xf - pf.b + ConeMap(pf).transpose(zf)
+    rc = pc.M @ xc - pc.b + ConeMap(pc).transpose(zc)
+    assert np.max(np.abs(nmap.Pff.T @ rf - rc)) <= 1e-12 * np.max(np.abs(pc.b))
+
+
+def test_nested_start_gives_the_cold_answer(nested_bin):
+    coarse, fine, nmap, pf = nested_bin
+    pc = coarse_problem(pf, coarse.problem, nmap)
+    st = solve_ipm(pc, warm_levels=(1e-3,)).state
+    start = prolong_iterate(pf, nmap, st["warm_x"][0], st["warm_z"][0])
+    nested = solve_ipm(pf, start=start)
+    cold = solve_ipm(pf, warm_start=False)
+    assert nested.residuals["warm_start"] == "given"
+    assert nested.residuals["gap"] <= 1e-11
+
+    def objective(x):
+        return 0.5 * x @ (pf.M @ x) - pf.b @ x
+
+    # the objective converges like the gap, x like its square root
+    assert objective(nested.x) == pytest.approx(objective(cold.x), rel=1e-8)
+    assert np.max(np.abs(nested.x - cold.x)) <= 1e-6 * np.max(np.abs(cold.x))
+
+
+def test_start_must_be_interior(nested_bin):
+    *_, pf = nested_bin
+    s = ConeMap(pf).h.copy()
+    z = np.zeros((3, pf.ntri))
+    with pytest.raises(ValueError, match="strictly inside"):
+        solve_ipm(pf, start=(np.zeros(pf.n), s, z))
+    with pytest.raises(ValueError, match="shape"):
+        solve_ipm(pf, start=(np.zeros(pf.n + 1), s, z))
