@@ -18,7 +18,7 @@ solved again:
 
 For each start: fine iterations and the cost-weighted total ``sum over levels of
 iterations x (level triangles / fine triangles)``, where a coarse level counts the
-iterations up to the iterate handed on.  ``dres0``: the carried start's (L = 1e-3)
+iterations up to the iterate handed on.  ``dres0``: the carried start's (the last L)
 relative dual residual on the fine problem, smoothed ``z`` and ``z`` of the parent (the
 run's warm start would take a stored iterate only below ``warm_kappa L = 3 L`` and a
 shifted solution below ``warm_shift_max = 0.1``).  ``edge`` columns: where the cones
@@ -155,67 +155,74 @@ def solve(problem, **opts):
     return solve_ipm(problem, **opts)
 
 
-def nested_solves(problem_f, models, maps, level: int, hmesh: float):
-    """Two-level and recursive starts of one fine problem: dict of results."""
-    from femsand.solvers.nested import coarse_problem, prolong_iterate
+def coarse_chain(problem_f, models, maps, level: int) -> dict:
+    """The Galerkin coarse problems of ``problem_f`` down to the coarsest mesh, by level."""
+    from femsand.solvers.nested import coarse_problem
 
-    out = {}
-    T = problem_f.ntri
-    # the chain of Galerkin coarse problems down to the coarsest mesh
     probs = {level: problem_f}
     for lv in range(level, 0, -1):
         probs[lv - 1] = coarse_problem(probs[lv], models[lv - 1].problem, maps[lv])
-    cs = solve(probs[level - 1], warm_levels=GAPS)
-    st = cs.state
-    Mx = problem_f.M
-    for i, L in enumerate(st["warm_levels"]):
-        xf, sf, zf = prolong_iterate(problem_f, maps[level], st["warm_x"][i], st["warm_z"][i])
-        r = Mx @ xf - problem_f.b
-        from femsand.solvers.cones import ConeMap
+    return probs
 
-        cm = ConeMap(problem_f)
-        nrm = max(np.linalg.norm(problem_f.b), np.linalg.norm(Mx @ xf))
-        dres0 = np.linalg.norm(r + cm.transpose(zf)) / nrm
-        zp = prolong_iterate(problem_f, maps[level], st["warm_x"][i], st["warm_z"][i], "parent")[2]
-        dres_p = np.linalg.norm(r + cm.transpose(zp)) / nrm
+
+def recursive(probs: dict, maps, level: int, L: float):
+    """The coarsest problem from its cold start, each finer one from the coarser iterate at
+    level ``L``: (fine solution, cost-weighted iterations, blocking-cone records)."""
+    from femsand.solvers.nested import prolong_iterate
+
+    T = probs[level].ntri
+    cost, prev = 0.0, None
+    for lv in range(0, level + 1):
+        p = probs[lv]
+        if prev is None:
+            s = solve(p, warm_levels=(L,))
+        elif lv < level:
+            s = solve(p, start=prolong_iterate(p, maps[lv], *prev), warm_levels=(L,))
+        else:
+            with Blocking() as blk:
+                s = solve(p, start=prolong_iterate(p, maps[lv], *prev))
+            return s, cost + s.iterations, blk.records
+        # a coarse level counts its iterations up to the iterate it hands on
+        cost += first_below(s.state["history"], L) * p.ntri / T
+        prev = (s.state["warm_x"][0], s.state["warm_z"][0])
+
+
+def nested_solves(problem_f, models, maps, level: int, hmesh: float):
+    """Two-level and recursive starts of one fine problem: dict of results."""
+    from femsand.solvers.cones import ConeMap
+    from femsand.solvers.nested import prolong_iterate
+
+    out = {}
+    T = problem_f.ntri
+    probs = coarse_chain(problem_f, models, maps, level)
+    st = solve(probs[level - 1], warm_levels=GAPS).state
+    M, b = problem_f.M, problem_f.b
+    cm = ConeMap(problem_f)
+    for i, L in enumerate(st["warm_levels"]):
+        xc, zc = st["warm_x"][i], st["warm_z"][i]
+        xf, sf, zf = prolong_iterate(problem_f, maps[level], xc, zc)
+        r = M @ xf - b
+        nrm = max(np.linalg.norm(b), np.linalg.norm(M @ xf))
+        zp = prolong_iterate(problem_f, maps[level], xc, zc, "parent")[2]
         with Blocking() as blk:
-            fs_ = solve(problem_f, start=(xf, sf, zf))
+            sol = solve(problem_f, start=(xf, sf, zf))
         nc = first_below(st["history"], L)
         out[("n", L)] = dict(
-            fine=fs_.iterations,
-            cost=fs_.iterations + nc * probs[level - 1].ntri / T,
-            dres0=dres0,
-            dres_p=dres_p,
-            edge=edge_distance(problem_f, fs_, blk.records, hmesh),
-            x=fs_.x,
+            fine=sol.iterations,
+            cost=sol.iterations + nc * probs[level - 1].ntri / T,
+            dres0=np.linalg.norm(r + cm.transpose(zf)) / nrm,
+            dres_p=np.linalg.norm(r + cm.transpose(zp)) / nrm,
+            edge=edge_distance(problem_f, sol, blk.records, hmesh),
+            x=sol.x,
         )
-    # recursive: the coarsest cold, each finer one from the coarser iterate at level L
     for L in GAPS:
-        cost = 0.0
-        prev = None
-        for lv in range(0, level + 1):
-            p = probs[lv]
-            if prev is None:
-                s = solve(p, warm_levels=(L,))
-            else:
-                start = prolong_iterate(p, maps[lv], prev[0], prev[1])
-                if lv == level:
-                    with Blocking() as blk:
-                        s = solve(p, start=start)
-                else:
-                    s = solve(p, start=start, warm_levels=(L,))
-            if lv < level:
-                nl = first_below(s.state["history"], L)
-                cost += nl * p.ntri / T
-                prev = (s.state["warm_x"][0], s.state["warm_z"][0])
-            else:
-                cost += s.iterations
-                out[("r", L)] = dict(
-                    fine=s.iterations,
-                    cost=cost,
-                    edge=edge_distance(p, s, blk.records, hmesh),
-                    x=s.x,
-                )
+        sol, cost, records = recursive(probs, maps, level, L)
+        out[("r", L)] = dict(
+            fine=sol.iterations,
+            cost=cost,
+            edge=edge_distance(problem_f, sol, records, hmesh),
+            x=sol.x,
+        )
     return out
 
 
@@ -224,11 +231,20 @@ def main(argv=None) -> None:
     ap.add_argument("--sizes", default="16k,65k")
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--at", default="2,5,10,15,20", help="steps (1-based) solved again")
+    ap.add_argument("--gaps", default="1e-2,1e-3,1e-4", help="levels L of the starts")
     ap.add_argument("--base-h", type=float, default=2 * BASE_H["bin"])
+    ap.add_argument(
+        "--full",
+        type=float,
+        default=1e-2,
+        help="level of the recursive start solved at every step of the run (0: none)",
+    )
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
     limit_threads(args.threads)
     at = [int(a) for a in args.at.split(",")]
+    global GAPS
+    GAPS = tuple(float(g) for g in args.gaps.split(","))
     sizes = args.sizes.split(",")
     print(
         f"bench_ipm_nested: {' '.join(sys.argv)}; "
@@ -279,21 +295,32 @@ def main(argv=None) -> None:
                 + " "
                 + " ".join(f"{res[('r', L)]['cost']:12.1f}" for L in GAPS)
                 + " | "
-                + f"{res[('n', 1e-3)]['dres0']:8.2f} {res[('n', 1e-3)]['dres_p']:6.2f}"
+                + f"{res[('n', GAPS[-1])]['dres0']:8.2f} {res[('n', GAPS[-1])]['dres_p']:6.2f}"
                 + f" | {ec:9.1f} {n_edge:6.1f} {r_edge:6.1f} | {dx:7.1e} "
                 f"{time.perf_counter() - t0:6.1f}",
                 flush=True,
             )
-        print(
-            f"{'':7s} mean run (warm) iterations over the {len(iters)} steps: "
-            f"{np.mean(iters):.1f}, max {max(iters)}",
-            flush=True,
+        line = (
+            f"{'':7s} over the {len(iters)} steps: run (warm) mean {np.mean(iters):.1f}, "
+            f"max {max(iters)}"
         )
+        if args.full > 0:
+            fine, cost = [], []
+            for p in problems:
+                sol, c, _ = recursive(coarse_chain(p, models, maps, lv), maps, lv, args.full)
+                fine.append(sol.iterations)
+                cost.append(c)
+            line += (
+                f"; r@{args.full:.0e} fine mean {np.mean(fine):.1f}, max {max(fine)}, "
+                f"cost mean {np.mean(cost):.1f}, max {max(cost):.1f} "
+                f"(per step: {' '.join(map(str, fine))})"
+            )
+        print(line + f"; {time.perf_counter() - t0:.0f} s", flush=True)
     print(
         "cold / run: fine iterations from the cold start / in the run (warm start); n@L: "
         "fine iterations from the two-level nested start at level L; r@L: recursive (from "
         "the 1k mesh); cost: sum over levels of iterations x triangles / fine triangles; "
-        "dres0 sm / parent: relative dual residual of the carried start (L = 1e-3) with the "
+        "dres0 sm / parent: relative dual residual of the carried start (last L) with the "
         "smoothed z / the parent's z; edge: largest median distance "
         "of the blocking cones from the converged edge of the flowing region (mesh sizes; "
         "n, r: the largest over the levels L); dx: largest max-norm difference of the nested "
