@@ -47,7 +47,7 @@ if os.path.isdir(os.path.join(_REPO, "femsand")) and _REPO not in sys.path:
     sys.path.insert(0, _REPO)
 
 from bench_conic import BASE_H, limit_threads  # noqa: E402
-from bench_ipm_blocking import centroids, classify  # noqa: E402
+from bench_ipm_blocking import SOURCE, centroids, classify  # noqa: E402
 
 LEVEL = {"1k": 0, "4k": 1, "16k": 2, "65k": 3, "262k": 4}
 GAPS = (1e-2, 1e-3, 1e-4)
@@ -149,6 +149,16 @@ def edge_distance(problem, sol, records, hmesh) -> float:
     return max(float(np.median(tree.query(c[r])[0])) for r in records) / hmesh
 
 
+def travel(problem, records, hmesh) -> float:
+    """How far the median blocking cone moves from the source during a solve, in mesh
+    sizes (as in ``bench_ipm_blocking.py``)."""
+    if not records:
+        return float("nan")
+    c = centroids(problem)
+    dist = [np.median(np.hypot(*(c[r] - SOURCE).T)) for r in records]
+    return (max(dist) - min(dist)) / hmesh
+
+
 def solve(problem, **opts):
     from femsand.solvers.ipm import solve_ipm
 
@@ -221,6 +231,7 @@ def nested_solves(problem_f, models, maps, level: int, hmesh: float):
             fine=sol.iterations,
             cost=cost,
             edge=edge_distance(problem_f, sol, records, hmesh),
+            travel=travel(problem_f, records, hmesh),
             x=sol.x,
         )
     return out
@@ -264,7 +275,8 @@ def main(argv=None) -> None:
         + " ".join(f"{'cost r@' + g:>12s}" for g in gl)
         + " | "
         + f"{'dres0 sm':>8s} {'parent':>6s}"
-        + f" | {'edge cold':>9s} {'edge n':>6s} {'edge r':>6s} | {'dx':>7s} {'s':>6s}"
+        + f" | {'edge cold':>9s} {'edge n':>6s} {'edge r':>6s} | {'trav cold':>9s} "
+        f"{'trav r':>6s} | {'dx':>7s} {'s':>6s}"
     )
     print(hdr)
     print("-" * len(hdr))
@@ -279,6 +291,7 @@ def main(argv=None) -> None:
             with Blocking() as blk:
                 cold = solve(p, warm_start=False)
             ec = edge_distance(p, cold, blk.records, hmesh)
+            tc = travel(p, blk.records, hmesh)
             res = nested_solves(p, models, maps, lv, hmesh)
             dx = max(float(np.abs(r["x"] - cold.x).max()) for r in res.values()) / max(
                 float(np.abs(cold.x).max()), 1e-300
@@ -296,7 +309,8 @@ def main(argv=None) -> None:
                 + " ".join(f"{res[('r', L)]['cost']:12.1f}" for L in GAPS)
                 + " | "
                 + f"{res[('n', GAPS[-1])]['dres0']:8.2f} {res[('n', GAPS[-1])]['dres_p']:6.2f}"
-                + f" | {ec:9.1f} {n_edge:6.1f} {r_edge:6.1f} | {dx:7.1e} "
+                + f" | {ec:9.1f} {n_edge:6.1f} {r_edge:6.1f} | {tc:9.1f} "
+                f"{res[('r', GAPS[0])]['travel']:6.1f} | {dx:7.1e} "
                 f"{time.perf_counter() - t0:6.1f}",
                 flush=True,
             )
@@ -323,8 +337,9 @@ def main(argv=None) -> None:
         "dres0 sm / parent: relative dual residual of the carried start (last L) with the "
         "smoothed z / the parent's z; edge: largest median distance "
         "of the blocking cones from the converged edge of the flowing region (mesh sizes; "
-        "n, r: the largest over the levels L); dx: largest max-norm difference of the nested "
-        "answers from the cold one, relative to max|x|"
+        "n, r: the largest over the levels L); trav: how far the median blocking cone moves from "
+        "the source during the solve (mesh sizes; cold and r at the first L); dx: largest "
+        "max-norm difference of the nested answers from the cold one, relative to max|x|"
     )
 
 
