@@ -11,7 +11,13 @@ import femsand as fs
 from femsand.models import variational
 from femsand.solvers.cones import ConeMap
 from femsand.solvers.ipm import solve_ipm
-from femsand.solvers.nested import coarse_problem, nested_map, prolong_iterate
+from femsand.solvers.nested import (
+    coarse_problem,
+    galerkin_chain,
+    nested_map,
+    prolong_iterate,
+    solve_nested,
+)
 
 
 def _bin(refine: int):
@@ -118,3 +124,39 @@ def test_start_must_be_interior(nested_bin):
         solve_ipm(pf, start=(np.zeros(pf.n), s, z))
     with pytest.raises(ValueError, match="shape"):
         solve_ipm(pf, start=(np.zeros(pf.n + 1), s, z))
+
+
+def test_solve_nested_gives_the_cold_answer():
+    models = [_bin(i) for i in range(3)]
+    maps = [
+        nested_map(a.domain.mesh, b.domain.mesh, a.free, b.free, a.h0)
+        for a, b in zip(models[:-1], models[1:])
+    ]
+    fine = models[-1]
+    problems = []
+    solve = variational.BACKENDS["ipm"]
+
+    def recording(problem, **opts):
+        problems.append(problem)
+        return solve(problem, **opts)
+
+    variational.BACKENDS["ipm"] = recording
+    try:
+        fine.run(0.3, 0.1)
+    finally:
+        variational.BACKENDS["ipm"] = solve
+    pf = problems[-1]
+    chain = galerkin_chain(pf, [m.problem for m in models[:-1]], maps)
+    assert [p.ntri for p in chain] == [m.problem.ntri for m in models]
+    assert chain[-1] is pf
+    nested = solve_nested(chain, maps)
+    cold = solve_ipm(pf, warm_start=False)
+    its = nested.residuals["nested_iterations"]
+    assert len(its) == 3 and its[-1] == nested.iterations
+    assert nested.residuals["nested_cost"] == pytest.approx(its[0] / 16 + its[1] / 4 + its[2])
+
+    def objective(x):
+        return 0.5 * x @ (pf.M @ x) - pf.b @ x
+
+    assert objective(nested.x) == pytest.approx(objective(cold.x), rel=1e-8)
+    assert np.max(np.abs(nested.x - cold.x)) <= 1e-6 * np.max(np.abs(cold.x))

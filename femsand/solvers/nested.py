@@ -35,7 +35,14 @@ import scipy.sparse as sp
 
 from femsand.solvers.projection import ProjectionProblem
 
-__all__ = ["NestedMap", "nested_map", "coarse_problem", "prolong_iterate"]
+__all__ = [
+    "NestedMap",
+    "nested_map",
+    "coarse_problem",
+    "prolong_iterate",
+    "galerkin_chain",
+    "solve_nested",
+]
 
 
 @dataclass
@@ -173,3 +180,91 @@ def prolong_iterate(fine: ProjectionProblem, nmap: NestedMap, x, z, dual: str = 
     else:
         raise ValueError(f"dual must be 'smooth' or 'parent', got {dual!r}")
     return xf, sf, zf
+
+
+def galerkin_chain(fine: ProjectionProblem, templates, maps) -> list:
+    """The Galerkin coarse problems of ``fine`` on a chain of nested meshes.
+
+    Parameters
+    ----------
+    fine : ProjectionProblem
+        The problem on the finest mesh.
+    templates : sequence of ProjectionProblem
+        The problems of the coarser meshes, coarsest first (their operators, ``c``, areas
+        and coordinates are used; ``M``, ``b`` and ``k`` are replaced).
+    maps : sequence of NestedMap
+        ``maps[i]`` maps mesh ``i`` to mesh ``i + 1`` (``len(templates)`` of them, the
+        last one to the fine mesh).
+
+    Returns
+    -------
+    list of ProjectionProblem
+        Coarsest first, ``fine`` last.
+    """
+    if len(maps) != len(templates):
+        raise ValueError("one map per coarse mesh is needed")
+    chain = [fine]
+    for tpl, nmap in zip(reversed(templates), reversed(maps)):
+        chain.append(coarse_problem(chain[-1], tpl, nmap))
+    return chain[::-1]
+
+
+def solve_nested(problems, maps, *, level: float = 1e-2, dual: str = "smooth", **options):
+    """Solve the last of a chain of nested problems by the interior point, each started
+    from the coarser one's iterate.
+
+    The coarsest problem starts cold; each iteration stores its first iterate with
+    relative gap and residuals below ``level``, which :func:`prolong_iterate` carries to
+    the next mesh as its start (the coarse solves are run to the end all the same; a
+    production path would stop them there).
+
+    Parameters
+    ----------
+    problems : sequence of ProjectionProblem
+        Coarsest first (e.g. :func:`galerkin_chain`).
+    maps : sequence of NestedMap
+        ``maps[i]`` from mesh ``i`` to mesh ``i + 1``.
+    level : float, optional
+        Level of the iterate handed on.  On the walled bin 1e-2 was measured best
+        (1e-1, 3e-2 and 1e-3 took 0-8 more fine iterations a step at 16k triangles).
+    dual : {"smooth", "parent"}, optional
+        How ``z`` is carried (:func:`prolong_iterate`).
+    **options
+        Passed to :func:`femsand.solvers.ipm.solve_ipm` on every level (``warm_levels``
+        on the fine one only).
+
+    Returns
+    -------
+    ProjectionSolution
+        The fine solution; ``residuals["nested_iterations"]`` holds the iterations of
+        every level up to the iterate it handed on (the fine one: all of them) and
+        ``residuals["nested_cost"]`` their sum weighted by the level's triangles over the
+        fine ones.
+    """
+    from femsand.solvers.ipm import solve_ipm
+
+    problems = list(problems)
+    if len(maps) != len(problems) - 1:
+        raise ValueError("one map per pair of consecutive meshes is needed")
+    opts = dict(options)
+    opts.pop("start", None)
+    fine_levels = opts.pop("warm_levels", None)
+    start, its = None, []
+    for i, p in enumerate(problems):
+        last = i == len(problems) - 1
+        if last:
+            extra = {} if fine_levels is None else {"warm_levels": fine_levels}
+        else:
+            extra = {"warm_levels": (level,)}
+        sol = solve_ipm(p, start=start, **extra, **opts)
+        if last:
+            its.append(sol.iterations)
+            break
+        st = sol.state
+        hist = st["history"]
+        its.append(next((j for j in range(1, len(hist)) if max(hist[j]) <= level), len(hist) - 1))
+        start = prolong_iterate(problems[i + 1], maps[i], st["warm_x"][0], st["warm_z"][0], dual)
+    T = problems[-1].ntri
+    sol.residuals["nested_iterations"] = its
+    sol.residuals["nested_cost"] = float(sum(n * p.ntri / T for n, p in zip(its, problems)))
+    return sol
