@@ -25,7 +25,8 @@ shifted solution below ``warm_shift_max = 0.1``).  ``edge`` columns: where the c
 limiting the steps lie (as in ``bench_ipm_blocking.py``, records of fewer than 1 % of the
 cones within a factor 2 of the limiting one): the largest median distance of the
 blocking cones of a step from the converged edge of the flowing region, in fine mesh
-sizes.
+sizes, how far the median blocking cone travels from the source during the solve and
+the share of the blocking-cone records on that edge.
 
 1 BLAS thread.  Usage::
 
@@ -149,6 +150,14 @@ def edge_distance(problem, sol, records, hmesh) -> float:
     return max(float(np.median(tree.query(c[r])[0])) for r in records) / hmesh
 
 
+def edge_share(problem, sol, records) -> float:
+    """Share of the blocking-cone records on the converged edge of the flowing region."""
+    if not records:
+        return float("nan")
+    _, edge = classify(problem, sol)
+    return float(edge[np.concatenate(records)].mean())
+
+
 def travel(problem, records, hmesh) -> float:
     """How far the median blocking cone moves from the source during a solve, in mesh
     sizes (as in ``bench_ipm_blocking.py``)."""
@@ -232,6 +241,7 @@ def nested_solves(problem_f, models, maps, level: int, hmesh: float):
             cost=cost,
             edge=edge_distance(problem_f, sol, records, hmesh),
             travel=travel(problem_f, records, hmesh),
+            share=edge_share(problem_f, sol, records),
             x=sol.x,
         )
     return out
@@ -276,7 +286,7 @@ def main(argv=None) -> None:
         + " | "
         + f"{'dres0 sm':>8s} {'parent':>6s}"
         + f" | {'edge cold':>9s} {'edge n':>6s} {'edge r':>6s} | {'trav cold':>9s} "
-        f"{'trav r':>6s} | {'dx':>7s} {'s':>6s}"
+        f"{'trav r':>6s} | {'on edge cold':>12s} {'r':>5s} | {'dx':>7s} {'s':>6s}"
     )
     print(hdr)
     print("-" * len(hdr))
@@ -292,6 +302,7 @@ def main(argv=None) -> None:
                 cold = solve(p, warm_start=False)
             ec = edge_distance(p, cold, blk.records, hmesh)
             tc = travel(p, blk.records, hmesh)
+            sc = edge_share(p, cold, blk.records)
             res = nested_solves(p, models, maps, lv, hmesh)
             dx = max(float(np.abs(r["x"] - cold.x).max()) for r in res.values()) / max(
                 float(np.abs(cold.x).max()), 1e-300
@@ -310,7 +321,8 @@ def main(argv=None) -> None:
                 + " | "
                 + f"{res[('n', GAPS[-1])]['dres0']:8.2f} {res[('n', GAPS[-1])]['dres_p']:6.2f}"
                 + f" | {ec:9.1f} {n_edge:6.1f} {r_edge:6.1f} | {tc:9.1f} "
-                f"{res[('r', GAPS[0])]['travel']:6.1f} | {dx:7.1e} "
+                f"{res[('r', GAPS[0])]['travel']:6.1f} | {sc:12.2f} "
+                f"{res[('r', GAPS[0])]['share']:5.2f} | {dx:7.1e} "
                 f"{time.perf_counter() - t0:6.1f}",
                 flush=True,
             )
@@ -338,7 +350,9 @@ def main(argv=None) -> None:
         "smoothed z / the parent's z; edge: largest median distance "
         "of the blocking cones from the converged edge of the flowing region (mesh sizes; "
         "n, r: the largest over the levels L); trav: how far the median blocking cone moves from "
-        "the source during the solve (mesh sizes; cold and r at the first L); dx: largest "
+        "the source during the solve (mesh sizes; cold and r at the first L); on edge: share "
+        "of the blocking-cone records on the converged edge of the flowing region (cold, r "
+        "at the first L); dx: largest "
         "max-norm difference of the nested answers from the cold one, relative to max|x|"
     )
 
