@@ -299,7 +299,8 @@ def main(argv=None) -> None:
         for step in at:
             p = problems[step - 1]
             with Blocking() as blk:
-                cold = solve(p, warm_start=False)
+                # the cold start needs more than the default 80 iterations at 262k
+                cold = solve(p, warm_start=False, max_iter=300)
             ec = edge_distance(p, cold, blk.records, hmesh)
             tc = travel(p, blk.records, hmesh)
             sc = edge_share(p, cold, blk.records)
