@@ -357,9 +357,9 @@ def solve_ipm(
         (``x``, ``s``, ``z``, ``backend``, ``history`` of the residuals, ``cache``: the
         pattern and symbolic factorisation, reused when ``state`` is passed as ``warm``, and
         the stored iterates ``warm_levels``, ``warm_x``, ``warm_z`` of the next warm start).
-        ``residuals["warm_start"]`` says how it started (``"cold"``, ``"x"``, ``"shift"`` or
-        ``"iterate"``) and ``residuals["warm_level"]`` the level of the stored iterate (NaN
-        otherwise).
+        ``residuals["warm_start"]`` says how it started (``"cold"``, ``"x"``, ``"shift"``,
+        ``"iterate"`` or ``"given"``) and ``residuals["warm_level"]`` the level of the stored
+        iterate (NaN otherwise).
 
     Raises
     ------
