@@ -208,6 +208,7 @@ def recursive(probs: dict, maps, level: int, L: float):
 
 def nested_solves(problem_f, models, maps, level: int, hmesh: float):
     """Two-level and recursive starts of one fine problem: dict of results."""
+    from femsand.errors import ConvergenceError
     from femsand.solvers.cones import ConeMap
     from femsand.solvers.nested import prolong_iterate
 
@@ -224,8 +225,15 @@ def nested_solves(problem_f, models, maps, level: int, hmesh: float):
         nrm = max(np.linalg.norm(b), np.linalg.norm(M @ xf))
         zp = prolong_iterate(problem_f, maps[level], xc, zc, "parent")[2]
         with Blocking() as blk:
-            sol = solve(problem_f, start=(xf, sf, zf))
+            try:
+                sol = solve(problem_f, start=(xf, sf, zf))
+            except ConvergenceError:  # printed as -1: not solved in 80 iterations
+                sol = None
         nc = first_below(st["history"], L)
+        if sol is None:
+            out[("n", L)] = dict(fine=-1, cost=np.nan, dres0=np.nan, dres_p=np.nan)
+            out[("n", L)].update(edge=np.nan, x=np.full(problem_f.n, np.nan))
+            continue
         out[("n", L)] = dict(
             fine=sol.iterations,
             cost=sol.iterations + nc * probs[level - 1].ntri / T,
@@ -333,10 +341,11 @@ def main(argv=None) -> None:
         )
         if args.full > 0:
             fine, cost = [], []
-            for p in problems:
+            for i, p in enumerate(problems):
                 sol, c, _ = recursive(coarse_chain(p, models, maps, lv), maps, lv, args.full)
                 fine.append(sol.iterations)
                 cost.append(c)
+                print(f"{'':7s} step {i + 1}: r@{args.full:.0e} fine {fine[-1]}", flush=True)
             line += (
                 f"; r@{args.full:.0e} fine mean {np.mean(fine):.1f}, max {max(fine)}, "
                 f"cost mean {np.mean(cost):.1f}, max {max(cost):.1f} "
@@ -345,8 +354,9 @@ def main(argv=None) -> None:
         print(line + f"; {time.perf_counter() - t0:.0f} s", flush=True)
     print(
         "cold / run: fine iterations from the cold start / in the run (warm start); n@L: "
-        "fine iterations from the two-level nested start at level L; r@L: recursive (from "
-        "the 1k mesh); cost: sum over levels of iterations x triangles / fine triangles; "
+        "fine iterations from the two-level nested start at level L (-1: not solved in 80); "
+        "r@L: recursive (from the 1k mesh); cost: sum over levels of iterations x "
+        "triangles / fine triangles; "
         "dres0 sm / parent: relative dual residual of the carried start (last L) with the "
         "smoothed z / the parent's z; edge: largest median distance "
         "of the blocking cones from the converged edge of the flowing region (mesh sizes; "
