@@ -27,12 +27,18 @@ region, and whole mesh) and the largest balance error.
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
 import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
-import femsand as fs
+_REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isdir(os.path.join(_REPO, "femsand")) and _REPO not in sys.path:
+    sys.path.insert(0, _REPO)
+
+import femsand as fs  # noqa: E402
 
 SUPPORTS = {
     "pit": (lambda x, y: 2.0 * np.hypot(x, y), 0.5),

@@ -16,13 +16,19 @@ the bare-set fixed point per step; then the relaxed model on the hill.
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-import femsand as fs
-from femsand import analytic
-from femsand.mesh.p1 import p1_space
+_REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isdir(os.path.join(_REPO, "femsand")) and _REPO not in sys.path:
+    sys.path.insert(0, _REPO)
+
+import femsand as fs  # noqa: E402
+from femsand import analytic  # noqa: E402
+from femsand.mesh.p1 import p1_space  # noqa: E402
 
 CASES = {
     "pit": (lambda x, y: 2.0 * np.hypot(x, y), 0.5, lambda x, y, t: analytic.pit(x, y, t, 2.0)),
