@@ -228,9 +228,12 @@ def test_passes_on_the_active_region_give_the_whole_mesh_answer():
     _, _, tight = _run(0.05, _hill, 0.1, dt=0.02, region="whole", tol=1e-11)
     # within 10x the whole-mesh solver's own spread (tol 1e-10 against 1e-11), or 10x
     # what the certificate lets through (a reaction on the cut up to 1e-8 of the
-    # step's volumes: measured 8e-9 of the pile height here)
+    # step's volumes: measured 8e-9 of the pile height here), or that reaction put on
+    # the smallest node volume (a node at the pile's foot on the cut: 1.2e-7 measured
+    # in a step of one pass, against 5.5e-7)
     spread = max(np.abs(whole.h - tight.h).max(), 1e-8 * whole.h.max())
-    assert np.abs(auto.h - whole.h).max() <= 10 * spread
+    on_cut = 1e-8 * 2 * 0.02 / model._volumes.min()
+    assert np.abs(auto.h - whole.h).max() <= max(10 * spread, on_cut)
     assert np.array_equal(auto.bare, whole.bare)
     np.testing.assert_array_equal(auto.cover_passes, whole.cover_passes)
     assert auto.region_fraction.max() < 0.5 and np.all(whole.region_fraction == 1.0)

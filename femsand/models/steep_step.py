@@ -170,7 +170,9 @@ def thickness_eps(model, h: np.ndarray) -> float:
     return 1e-6 * scale
 
 
-def predict_cover(model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, absorbed, rounds=6):
+def predict_cover(
+    model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, absorbed, rounds=6, changed=None
+):
     r"""The bare set after a pass, with the nodes the next passes would cover predicted
     by local solves; returns ``(bare set, iterations, linear solves)``.
 
@@ -190,7 +192,8 @@ def predict_cover(model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, ab
     predicted (a covered node left below its support becomes bare, as always).
     """
     ss, M, mesh = model.steep, model.M, model.space.mesh
-    changed = bare & ~new_bare
+    if changed is None:
+        changed = bare & ~new_bare
     iters = solves = 0
     for _ in range(rounds):
         delivered, _, _ = ss.route(new_bare, absorbed)
@@ -224,6 +227,15 @@ def predict_cover(model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, ab
     return new_bare, iters, solves
 
 
+def _contact(model, bare, d, eps):
+    """Nodes with sand that share a triangle with a bare node (the pile's contact line
+    on the support)."""
+    t = model.space.mesh.t
+    near = np.zeros(bare.size, dtype=bool)
+    near[t[:, bare[t].any(axis=0)].ravel()] = True
+    return near & ~bare & ~model._open_mask & (d > eps)
+
+
 def step_steep(model, h, F, dt, warm):
     """One step of the general model (supports steeper than ``k``): the projection
     with the bare nodes held at ``h0`` and their absorbed volume routed down the
@@ -253,6 +265,18 @@ def step_steep(model, h, F, dt, warm):
         if got_region is not None:
             reg_mask, delta = got_region
     predicting = model.cover_prediction > 0
+    pre_iters = pre_solves = 0
+    if predicting and model.pre_predict and model._rate is not None:
+        contact = _contact(model, bare, d, eps)
+        if contact.any():
+            h_est = h + dt * model._rate
+            predicted, pre_iters, pre_solves = predict_cover(
+                model, h, h_est, F, dt, carry, bare, bare, frozen, eps, absorbed, changed=contact
+            )
+            if not np.array_equal(predicted, bare):
+                absorbed = np.where(predicted, absorbed, 0.0)
+                bare = predicted
+                seen.add(bare.tobytes())
     for npass in range(1, model.max_cover_passes + 1):
         delivered, carried, _ = ss.route(bare, absorbed)
         load = np.where(bare, 0.0, dt * F + carry) + delivered  # volumes of the step
@@ -428,7 +452,9 @@ def step_steep(model, h, F, dt, warm):
     flux_routed = ss.flux(S.mesh.p, carried, dt)
     lam_total = lam - dt * flux_routed  # q = -lam / dt
     drift = float((M @ (h_new - h)).sum() - dt * F.sum() + out.sum())
-    sol.iterations, sol.linear_solves = iters, solves
+    model._rate = (h_new - h) / dt
+    model._rate[d <= eps] = 0.0
+    sol.iterations, sol.linear_solves = iters + pre_iters, solves + pre_solves
     sol.lam = lam_total
     sol.residuals.update(
         volume_drift=drift,

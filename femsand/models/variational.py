@@ -258,6 +258,7 @@ class VariationalModel(EngineModel):
     #: solver tolerance of those local solves (a prediction, checked by the next pass).
     cover_prediction = 2
     cover_prediction_tol = 1e-6
+    pre_predict = True
 
     def check_configuration(self, cfg: Configuration, when: str = "") -> None:
         """Every configuration is admissible: a support steeper than its ``k`` takes
@@ -296,6 +297,7 @@ class VariationalModel(EngineModel):
         self._warm: dict | None = None
         self._seed: np.ndarray | None = None  # nodes that carried flux last step
         self._halo = 1.0  # factor of the region's halo, learnt from failed certificates
+        self._rate = None  # rise of the surface per unit time in the last step (steep)
         self.steep = steep.classify(S, self.h0, cfg.k, self._open_mask)
         self._kind_cache: dict = {}
         if self.steep is None:
@@ -500,6 +502,7 @@ class VariationalModel(EngineModel):
         self._warm = None
         self._seed = np.zeros(self.space.nnodes, dtype=bool)
         self._halo = 1.0
+        self._rate = None
         if self.steep is not None:
             self._bare = self.steep.eligible.copy()
             self._absorbed = np.zeros(self.space.nnodes)
@@ -576,6 +579,8 @@ class VariationalModel(EngineModel):
             mem["steep_bare"] = self._bare
             mem["steep_absorbed"] = self._absorbed
             mem["steep_transit"] = self._transit
+            if self._rate is not None:
+                mem["steep_rate"] = self._rate
         return mem
 
     def restore_solver_memory(self, memory: dict) -> None:
@@ -587,10 +592,12 @@ class VariationalModel(EngineModel):
         bare = memory.pop("steep_bare", None)
         absorbed = memory.pop("steep_absorbed", None)
         transit = memory.pop("steep_transit", None)
+        rate = memory.pop("steep_rate", None)
         if self.steep is not None and bare is not None:
             self._bare = bare.astype(bool) & self.steep.eligible
             self._absorbed = np.asarray(absorbed, dtype=float)
             self._transit = np.asarray(transit, dtype=float)
+            self._rate = None if rate is None else np.asarray(rate, dtype=float)
         self._warm = memory or None
 
     def make_result(self, *, state, **run) -> VariationalResult:
