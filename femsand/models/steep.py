@@ -47,7 +47,11 @@ step's:
   (the rest of the surface held) predict the nodes the covered ones let the pile reach
   in turn along its contact line, which would otherwise take a pass each
   (:func:`femsand.models.steep_step.predict_cover`); the next pass checks the
-  prediction on the whole problem;
+  prediction on the whole problem.  Before the first pass of a step the same local
+  solves run around the pile's contact line (nodes with sand next to bare ones), the
+  surface outside their patch taken at its height plus the previous step's rise
+  (zero where the previous step began without sand), so that the first pass usually
+  solves with the step's own bare set;
 * the step is repeated while the bare set changes or the absorbed volumes differ from
   the ones routed at the start of the pass (both converge in one or two passes on the
   tested cases).  A bare set seen before in the same step is a cycle: it is reported

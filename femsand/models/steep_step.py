@@ -11,14 +11,15 @@ halo, together with every node that may be bare (held while bare, free once a pi
 covers it).  The other nodes keep their old height.  Each pass is certified on the
 whole mesh (no reaction on the nodes outside the region, every covered triangle at most
 ``k`` steep); where it fails the region grows and the pass is solved again, after three
-failures, or when the region would hold more than half of the free nodes, on the whole
-mesh.  On the steep hill of ``benchmarks/bench_steep.py`` the floor around the pile is
-free but carries no sand: the passes solved for 55-62 % of the free nodes there.
+failures, or when the region would hold more than three quarters of the free nodes
+(:data:`REGION_SHARE`), on the whole mesh.  On the steep hill of
+``benchmarks/bench_steep.py`` the floor around the pile is free but carries no sand:
+the passes solved for 44-53 % of the free nodes there.
 
 The functions take the :class:`~femsand.models.variational.VariationalModel` whose step
 they compute and use its space, mass matrix, configuration and the state it carries
-between steps (``_bare``, ``_absorbed``, ``_transit``, ``_kind_cache``, ``_seed``,
-``_halo``).
+between steps (``_bare``, ``_absorbed``, ``_transit``, ``_rate``, ``_kind_cache``,
+``_seed``, ``_halo``).
 """
 
 from __future__ import annotations
@@ -97,7 +98,8 @@ def active_region(model, bare: np.ndarray, seed: np.ndarray, vol: float, halo: f
     held): the seed (nodes loaded in the step and nodes of the triangles that carried
     flux in the previous step) dilated by the halo of :mod:`femsand.models.region`,
     and every node that may be bare (held while bare, free once covered).  None when
-    the free nodes of the region would be more than half of all free nodes."""
+    the free nodes of the region would be more than :data:`REGION_SHARE` of all free
+    nodes."""
     mesh = model.space.mesh
     held = model._open_mask | bare
     kmin = float(model.k.min())
@@ -110,10 +112,17 @@ def active_region(model, bare: np.ndarray, seed: np.ndarray, vol: float, halo: f
     return None if mask is None else (mask, delta)
 
 
+#: Largest share of the free nodes a pass solves for on an active region; beyond it the
+#: pass is solved on the whole mesh.  Higher than the convex model's half: the hill's
+#: pile holds 46 % of the free nodes at t = 0.2 (h = 0.02), and its region 53-61 % in
+#: the last step and in the one after a grown halo.
+REGION_SHARE = 0.75
+
+
 def _fits(mask: np.ndarray, held: np.ndarray) -> np.ndarray | None:
-    """``mask``, or None when its free nodes are more than half of all free nodes (the
-    whole mesh is then solved)."""
-    if np.count_nonzero(mask & ~held) > 0.5 * np.count_nonzero(~held):
+    """``mask``, or None when its free nodes are more than :data:`REGION_SHARE` of all
+    free nodes (the whole mesh is then solved)."""
+    if np.count_nonzero(mask & ~held) > REGION_SHARE * np.count_nonzero(~held):
         return None
     return mask
 
@@ -190,6 +199,10 @@ def predict_cover(
     ``model.cover_prediction_tol``: the next pass solves the whole problem with the
     predicted bare set at the model's tolerance and its update may undo what was
     predicted (a covered node left below its support becomes bare, as always).
+
+    ``changed`` gives the nodes the patch is grown from instead of the nodes just
+    covered (``bare & ~new_bare``): before the first pass of a step, the pile's contact
+    line, with ``h_cur`` the old surface raised by the previous step's rise.
     """
     ss, M, mesh = model.steep, model.M, model.space.mesh
     if changed is None:
@@ -266,6 +279,9 @@ def step_steep(model, h, F, dt, warm):
             reg_mask, delta = got_region
     predicting = model.cover_prediction > 0
     pre_iters = pre_solves = 0
+    # the step's own climb predicted before its first pass, from the contact line and
+    # the surface raised by the last step's rise (else the first pass solves with the
+    # last step's bare set and only finds where the pile went)
     if predicting and model.pre_predict and model._rate is not None:
         contact = _contact(model, bare, d, eps)
         if contact.any():
@@ -452,8 +468,9 @@ def step_steep(model, h, F, dt, warm):
     flux_routed = ss.flux(S.mesh.p, carried, dt)
     lam_total = lam - dt * flux_routed  # q = -lam / dt
     drift = float((M @ (h_new - h)).sum() - dt * F.sum() + out.sum())
-    model._rate = (h_new - h) / dt
-    model._rate[d <= eps] = 0.0
+    # the rise for the next step's prediction; none where the step began without sand
+    # (a node covered in the step would extrapolate its whole new layer)
+    model._rate = np.where(d > eps, (h_new - h) / dt, 0.0)
     sol.iterations, sol.linear_solves = iters + pre_iters, solves + pre_solves
     sol.lam = lam_total
     sol.residuals.update(

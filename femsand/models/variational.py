@@ -258,6 +258,9 @@ class VariationalModel(EngineModel):
     #: solver tolerance of those local solves (a prediction, checked by the next pass).
     cover_prediction = 2
     cover_prediction_tol = 1e-6
+    #: With ``cover_prediction``, also predict the covered set before the first pass of
+    #: a step, from local solves around the pile's contact line with the surface outside
+    #: their patch raised by the previous step's rise (the first step has none).
     pre_predict = True
 
     def check_configuration(self, cfg: Configuration, when: str = "") -> None:
