@@ -255,7 +255,31 @@ def test_the_predicted_cover_saves_passes_and_keeps_the_answer():
             runs[layers] = (model, model.run(t_end=0.2, dt=0.05))
         _check(runs[layers][1], model)
     pred, plain = runs[2][1], runs[0][1]
-    # measured: 9 passes against 19 in the 4 steps, L2 errors 2.54 % and 2.55 %
+    # measured: 8 passes against 19 in the 4 steps, L2 errors 2.52 % and 2.55 %
     assert pred.cover_passes.sum() <= 0.6 * plain.cover_passes.sum()
     e_pred, e_plain = _l2_rel(dom, pred, exact), _l2_rel(dom, plain, exact)
     assert e_pred <= e_plain * (1 + 1e-2) and e_pred < 0.03
+
+
+def test_the_cover_predicted_before_the_first_pass_saves_passes():
+    # local solves around the contact line, the surface raised by the last step's rise,
+    # give the first pass of a step the step's own covered set: after the first step
+    # most steps need one pass, and the pile is as close to the exact one
+    dom = fs.Domain.disk(1.0, h=0.05, points=[(0.0, 0.0)])
+    x, y = dom.mesh.p
+    exact = analytic.hill(x, y, 0.2, S_HILL, R_HILL) - _hill(x, y)
+    runs = {}
+    for pre in (True, False):
+        model = fs.VariationalModel(dom, k=K, support=_hill, source=fs.PointSource((0, 0), 1.0))
+        model.pre_predict = pre
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            runs[pre] = model.run(t_end=0.2, dt=0.02)
+        _check(runs[pre], model)
+    pre, post = runs[True], runs[False]
+    # measured: 13 against 23 passes in 10 steps (one pass in each of the last seven),
+    # L2 errors 2.520 % and 2.517 %
+    assert pre.cover_passes.sum() <= 0.7 * post.cover_passes.sum()
+    assert np.count_nonzero(pre.cover_passes == 1) >= 5
+    e_pre, e_post = _l2_rel(dom, pre, exact), _l2_rel(dom, post, exact)
+    assert e_pre <= e_post * (1 + 1e-2) and e_pre < 0.04

@@ -119,6 +119,12 @@ def active_region(model, bare: np.ndarray, seed: np.ndarray, vol: float, halo: f
 REGION_SHARE = 0.75
 
 
+#: Iterations of the interior point a local solve of the prediction may take (7-11 on
+#: the tested meshes; one whose held surface admits none stops there, as a prediction
+#: that finds nothing).
+PREDICTION_MAX_ITER = 30
+
+
 def _fits(mask: np.ndarray, held: np.ndarray) -> np.ndarray | None:
     """``mask``, or None when its free nodes are more than :data:`REGION_SHARE` of all
     free nodes (the whole mesh is then solved)."""
@@ -220,7 +226,12 @@ def predict_cover(
         b = M[f] @ h + load[f] - MfD @ hD
         problem = dataclasses.replace(problem, b=b, c=np.column_stack((GxD @ hD, GyD @ hD)))
         try:
-            sol = model._solve(problem, None, tol=max(model.tol, model.cover_prediction_tol))
+            sol = model._solve(
+                problem,
+                None,
+                tol=max(model.tol, model.cover_prediction_tol),
+                max_iter=PREDICTION_MAX_ITER,
+            )
         except ConvergenceError:
             break
         iters += sol.iterations
@@ -282,13 +293,17 @@ def step_steep(model, h, F, dt, warm):
     # the step's own climb predicted before its first pass, from the contact line and
     # the surface raised by the last step's rise (else the first pass solves with the
     # last step's bare set and only finds where the pile went)
-    if predicting and model.pre_predict and model._rate is not None:
+    skip, model._pre_skip = model._pre_skip, False
+    if predicting and model.pre_predict and model._rate is not None and not skip:
         contact = _contact(model, bare, d, eps)
         if contact.any():
             h_est = h + dt * model._rate
             predicted, pre_iters, pre_solves = predict_cover(
                 model, h, h_est, F, dt, carry, bare, bare, frozen, eps, absorbed, changed=contact
             )
+            # one that covers nothing (its raised surface may even admit no local
+            # surface: a pile rising in a pit) is not tried in the next step
+            model._pre_skip = np.array_equal(predicted, bare)
             if not np.array_equal(predicted, bare):
                 absorbed = np.where(predicted, absorbed, 0.0)
                 bare = predicted

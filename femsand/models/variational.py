@@ -301,6 +301,7 @@ class VariationalModel(EngineModel):
         self._seed: np.ndarray | None = None  # nodes that carried flux last step
         self._halo = 1.0  # factor of the region's halo, learnt from failed certificates
         self._rate = None  # rise of the surface per unit time in the last step (steep)
+        self._pre_skip = False  # the last step's prediction before its first pass failed
         self.steep = steep.classify(S, self.h0, cfg.k, self._open_mask)
         self._kind_cache: dict = {}
         if self.steep is None:
@@ -330,10 +331,17 @@ class VariationalModel(EngineModel):
         return self._step_load[1]
 
     def _solve(
-        self, problem: ProjectionProblem, warm: dict | None, tol: float | None = None
+        self,
+        problem: ProjectionProblem,
+        warm: dict | None,
+        tol: float | None = None,
+        max_iter: int | None = None,
     ) -> ProjectionSolution:
+        options = dict(self.solver_options)
+        if max_iter is not None and self.solver == "ipm":
+            options["max_iter"] = min(max_iter, options.get("max_iter", max_iter))
         return BACKENDS[self.solver](
-            problem, tol=self.tol if tol is None else tol, warm=warm, **self.solver_options
+            problem, tol=self.tol if tol is None else tol, warm=warm, **options
         )
 
     def step(
@@ -506,6 +514,7 @@ class VariationalModel(EngineModel):
         self._seed = np.zeros(self.space.nnodes, dtype=bool)
         self._halo = 1.0
         self._rate = None
+        self._pre_skip = False
         if self.steep is not None:
             self._bare = self.steep.eligible.copy()
             self._absorbed = np.zeros(self.space.nnodes)
@@ -584,6 +593,7 @@ class VariationalModel(EngineModel):
             mem["steep_transit"] = self._transit
             if self._rate is not None:
                 mem["steep_rate"] = self._rate
+                mem["steep_pre_skip"] = np.array(self._pre_skip)
         return mem
 
     def restore_solver_memory(self, memory: dict) -> None:
@@ -596,11 +606,13 @@ class VariationalModel(EngineModel):
         absorbed = memory.pop("steep_absorbed", None)
         transit = memory.pop("steep_transit", None)
         rate = memory.pop("steep_rate", None)
+        pre_skip = bool(memory.pop("steep_pre_skip", False))
         if self.steep is not None and bare is not None:
             self._bare = bare.astype(bool) & self.steep.eligible
             self._absorbed = np.asarray(absorbed, dtype=float)
             self._transit = np.asarray(transit, dtype=float)
             self._rate = None if rate is None else np.asarray(rate, dtype=float)
+            self._pre_skip = pre_skip
         self._warm = memory or None
 
     def make_result(self, *, state, **run) -> VariationalResult:
