@@ -12,7 +12,8 @@ Each runs in three variants of the general model, side by side with the flat sup
 mesh, source and steps, in the same process with one BLAS thread:
 
 * ``default``: passes on the active region with the local prediction of the covered
-  set (``cover_prediction = 2`` layers, local solves to 1e-6);
+  set (``cover_prediction = 2`` layers, local solves to ``cover_prediction_tol``), also
+  before the first pass of a step;
 * ``no predict``: passes on the active region, one pass per update of the bare set;
 * ``whole``: no prediction, every pass on the whole mesh (``region="whole"``).
 

@@ -51,7 +51,8 @@ step's:
   solves run around the pile's contact line (nodes with sand next to bare ones), the
   surface outside their patch taken at its height plus the previous step's rise
   (zero where the previous step began without sand), so that the first pass usually
-  solves with the step's own bare set;
+  solves with the step's own bare set (a prediction that covers nothing there is not
+  tried in the next step);
 * the step is repeated while the bare set changes or the absorbed volumes differ from
   the ones routed at the start of the pass (both converge in one or two passes on the
   tested cases).  A bare set seen before in the same step is a cycle: it is reported
