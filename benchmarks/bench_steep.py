@@ -22,7 +22,10 @@ included), passes of the bare-set fixed point per step, the mean share of the fr
 nodes the passes solved for, seconds per step, its ratio to the flat VI (default
 region, and whole mesh) and the largest balance error.
 
-    python benchmarks/bench_steep.py --h 0.05 0.03 0.02
+    python benchmarks/bench_steep.py --h 0.05 0.03 0.02 [--cases hill] [--repeat 3]
+
+``--repeat N`` runs every variant and the flat VI N times and reports the fastest (the
+machine is shared: the other runs only add noise).
 """
 
 from __future__ import annotations
@@ -55,7 +58,16 @@ VARIANTS = {
 }
 
 
-def one(dom, support, t_end, steps, region="auto", cover_prediction=None):
+def one(dom, support, t_end, steps, region="auto", cover_prediction=None, repeat=1):
+    best = None
+    for _ in range(repeat):
+        res, wall = _one(dom, support, t_end, steps, region, cover_prediction)
+        if best is None or res.step_seconds.mean() < best[0].step_seconds.mean():
+            best = (res, wall)
+    return best
+
+
+def _one(dom, support, t_end, steps, region="auto", cover_prediction=None):
     model = fs.VariationalModel(
         dom, k=1.0, support=support, source=fs.PointSource((0, 0), 1.0), region=region
     )
@@ -71,6 +83,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--h", type=float, nargs="+", default=[0.05, 0.03, 0.02])
     ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--cases", nargs="+", default=["pit", "hill"], choices=["pit", "hill"])
+    ap.add_argument("--repeat", type=int, default=1)
     args = ap.parse_args()
     with threadpool_limits(1):
         pools = [(p["internal_api"], p["num_threads"]) for p in threadpool_info()]
@@ -82,14 +96,14 @@ def main() -> None:
         )
         for h in args.h:
             dom = fs.Domain.disk(1.0, h=h, points=[(0.0, 0.0)])
-            for case in ("pit", "hill"):
+            for case in args.cases:
                 support, t_end = SUPPORTS[case]
                 runs = {
-                    name: one(dom, support, t_end, args.steps, **kw)[0]
+                    name: one(dom, support, t_end, args.steps, repeat=args.repeat, **kw)[0]
                     for name, kw in VARIANTS.items()
                 }
-                flat, _ = one(dom, 0.0, t_end, args.steps)
-                whole, _ = one(dom, 0.0, t_end, args.steps, region="whole")
+                flat, _ = one(dom, 0.0, t_end, args.steps, repeat=args.repeat)
+                whole, _ = one(dom, 0.0, t_end, args.steps, region="whole", repeat=args.repeat)
                 f, fw = flat.step_seconds.mean(), whole.step_seconds.mean()
                 for name, res in runs.items():
                     s = res.step_seconds.mean()

@@ -14,7 +14,7 @@ whole mesh (no reaction on the nodes outside the region, every covered triangle 
 failures, or when the region would hold more than three quarters of the free nodes
 (:data:`REGION_SHARE`), on the whole mesh.  On the steep hill of
 ``benchmarks/bench_steep.py`` the floor around the pile is free but carries no sand:
-the passes solved for 44-53 % of the free nodes there.
+the passes solved for 44-46 % of the free nodes there (means over its ten steps).
 
 The functions take the :class:`~femsand.models.variational.VariationalModel` whose step
 they compute and use its space, mass matrix, configuration and the state it carries
