@@ -195,7 +195,7 @@ def predict_cover(
     covers holds the sand that ran over it before, and the pile it makes there reaches
     its neighbours on the contact line, which the next pass covers (on the steep hill at
     h = 0.03: 58, 18, 8, 2, 0 nodes in five passes of one step).  Here the projection
-    of the step (the same :math:`\min 	frac12 \|arphi - h^n\|_M^2 - (\ell, arphi)`,
+    of the step (the same :math:`\min \tfrac12 \|\varphi - h^n\|_M^2 - (\ell, \varphi)`,
     ``ell`` the step's load with the absorbed volumes routed for the new bare set) is
     solved on a patch of ``model.cover_prediction`` layers of triangles around the
     nodes just covered, every other node held at the pass's surface ``h_cur`` (or at
