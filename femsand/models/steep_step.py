@@ -11,14 +11,15 @@ halo, together with every node that may be bare (held while bare, free once a pi
 covers it).  The other nodes keep their old height.  Each pass is certified on the
 whole mesh (no reaction on the nodes outside the region, every covered triangle at most
 ``k`` steep); where it fails the region grows and the pass is solved again, after three
-failures, or when the region would hold more than half of the free nodes, on the whole
-mesh.  On the steep hill of ``benchmarks/bench_steep.py`` the floor around the pile is
-free but carries no sand: the passes solved for 55-62 % of the free nodes there.
+failures, or when the region would hold more than three quarters of the free nodes
+(:data:`REGION_SHARE`), on the whole mesh.  On the steep hill of
+``benchmarks/bench_steep.py`` the floor around the pile is free but carries no sand:
+the passes solved for 44-46 % of the free nodes there (means over its ten steps).
 
 The functions take the :class:`~femsand.models.variational.VariationalModel` whose step
 they compute and use its space, mass matrix, configuration and the state it carries
-between steps (``_bare``, ``_absorbed``, ``_transit``, ``_kind_cache``, ``_seed``,
-``_halo``).
+between steps (``_bare``, ``_absorbed``, ``_transit``, ``_rate``, ``_kind_cache``,
+``_seed``, ``_halo``).
 """
 
 from __future__ import annotations
@@ -97,7 +98,8 @@ def active_region(model, bare: np.ndarray, seed: np.ndarray, vol: float, halo: f
     held): the seed (nodes loaded in the step and nodes of the triangles that carried
     flux in the previous step) dilated by the halo of :mod:`femsand.models.region`,
     and every node that may be bare (held while bare, free once covered).  None when
-    the free nodes of the region would be more than half of all free nodes."""
+    the free nodes of the region would be more than :data:`REGION_SHARE` of all free
+    nodes."""
     mesh = model.space.mesh
     held = model._open_mask | bare
     kmin = float(model.k.min())
@@ -110,10 +112,23 @@ def active_region(model, bare: np.ndarray, seed: np.ndarray, vol: float, halo: f
     return None if mask is None else (mask, delta)
 
 
+#: Largest share of the free nodes a pass solves for on an active region; beyond it the
+#: pass is solved on the whole mesh.  Higher than the convex model's half: the hill's
+#: pile holds 46 % of the free nodes at t = 0.2 (h = 0.02), and its region 53-61 % in
+#: the last step and in the one after a grown halo.
+REGION_SHARE = 0.75
+
+
+#: Iterations of the interior point a local solve of the prediction may take (7-11 on
+#: the tested meshes; one whose held surface admits none stops there, as a prediction
+#: that finds nothing).
+PREDICTION_MAX_ITER = 30
+
+
 def _fits(mask: np.ndarray, held: np.ndarray) -> np.ndarray | None:
-    """``mask``, or None when its free nodes are more than half of all free nodes (the
-    whole mesh is then solved)."""
-    if np.count_nonzero(mask & ~held) > 0.5 * np.count_nonzero(~held):
+    """``mask``, or None when its free nodes are more than :data:`REGION_SHARE` of all
+    free nodes (the whole mesh is then solved)."""
+    if np.count_nonzero(mask & ~held) > REGION_SHARE * np.count_nonzero(~held):
         return None
     return mask
 
@@ -170,7 +185,9 @@ def thickness_eps(model, h: np.ndarray) -> float:
     return 1e-6 * scale
 
 
-def predict_cover(model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, absorbed, rounds=6):
+def predict_cover(
+    model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, absorbed, rounds=6, changed=None
+):
     r"""The bare set after a pass, with the nodes the next passes would cover predicted
     by local solves; returns ``(bare set, iterations, linear solves)``.
 
@@ -178,7 +195,7 @@ def predict_cover(model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, ab
     covers holds the sand that ran over it before, and the pile it makes there reaches
     its neighbours on the contact line, which the next pass covers (on the steep hill at
     h = 0.03: 58, 18, 8, 2, 0 nodes in five passes of one step).  Here the projection
-    of the step (the same :math:`\min 	frac12 \|arphi - h^n\|_M^2 - (\ell, arphi)`,
+    of the step (the same :math:`\min \tfrac12 \|\varphi - h^n\|_M^2 - (\ell, \varphi)`,
     ``ell`` the step's load with the absorbed volumes routed for the new bare set) is
     solved on a patch of ``model.cover_prediction`` layers of triangles around the
     nodes just covered, every other node held at the pass's surface ``h_cur`` (or at
@@ -188,9 +205,14 @@ def predict_cover(model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, ab
     ``model.cover_prediction_tol``: the next pass solves the whole problem with the
     predicted bare set at the model's tolerance and its update may undo what was
     predicted (a covered node left below its support becomes bare, as always).
+
+    ``changed`` gives the nodes the patch is grown from instead of the nodes just
+    covered (``bare & ~new_bare``): before the first pass of a step, the pile's contact
+    line, with ``h_cur`` the old surface raised by the previous step's rise.
     """
     ss, M, mesh = model.steep, model.M, model.space.mesh
-    changed = bare & ~new_bare
+    if changed is None:
+        changed = bare & ~new_bare
     iters = solves = 0
     for _ in range(rounds):
         delivered, _, _ = ss.route(new_bare, absorbed)
@@ -204,7 +226,12 @@ def predict_cover(model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, ab
         b = M[f] @ h + load[f] - MfD @ hD
         problem = dataclasses.replace(problem, b=b, c=np.column_stack((GxD @ hD, GyD @ hD)))
         try:
-            sol = model._solve(problem, None, tol=max(model.tol, model.cover_prediction_tol))
+            sol = model._solve(
+                problem,
+                None,
+                tol=max(model.tol, model.cover_prediction_tol),
+                max_iter=PREDICTION_MAX_ITER,
+            )
         except ConvergenceError:
             break
         iters += sol.iterations
@@ -222,6 +249,15 @@ def predict_cover(model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, ab
         new_bare = more
         h_cur = h_loc
     return new_bare, iters, solves
+
+
+def _contact(model, bare, d, eps):
+    """Nodes with sand that share a triangle with a bare node (the pile's contact line
+    on the support)."""
+    t = model.space.mesh.t
+    near = np.zeros(bare.size, dtype=bool)
+    near[t[:, bare[t].any(axis=0)].ravel()] = True
+    return near & ~bare & ~model._open_mask & (d > eps)
 
 
 def step_steep(model, h, F, dt, warm):
@@ -253,6 +289,25 @@ def step_steep(model, h, F, dt, warm):
         if got_region is not None:
             reg_mask, delta = got_region
     predicting = model.cover_prediction > 0
+    pre_iters = pre_solves = 0
+    # the step's own climb predicted before its first pass, from the contact line and
+    # the surface raised by the last step's rise (else the first pass solves with the
+    # last step's bare set and only finds where the pile went)
+    skip, model._pre_skip = model._pre_skip, False
+    if predicting and model.pre_predict and model._rate is not None and not skip:
+        contact = _contact(model, bare, d, eps)
+        if contact.any():
+            h_est = h + dt * model._rate
+            predicted, pre_iters, pre_solves = predict_cover(
+                model, h, h_est, F, dt, carry, bare, bare, frozen, eps, absorbed, changed=contact
+            )
+            # one that covers nothing (its raised surface may even admit no local
+            # surface: a pile rising in a pit) is not tried in the next step
+            model._pre_skip = np.array_equal(predicted, bare)
+            if not np.array_equal(predicted, bare):
+                absorbed = np.where(predicted, absorbed, 0.0)
+                bare = predicted
+                seen.add(bare.tobytes())
     for npass in range(1, model.max_cover_passes + 1):
         delivered, carried, _ = ss.route(bare, absorbed)
         load = np.where(bare, 0.0, dt * F + carry) + delivered  # volumes of the step
@@ -428,7 +483,10 @@ def step_steep(model, h, F, dt, warm):
     flux_routed = ss.flux(S.mesh.p, carried, dt)
     lam_total = lam - dt * flux_routed  # q = -lam / dt
     drift = float((M @ (h_new - h)).sum() - dt * F.sum() + out.sum())
-    sol.iterations, sol.linear_solves = iters, solves
+    # the rise for the next step's prediction; none where the step began without sand
+    # (a node covered in the step would extrapolate its whole new layer)
+    model._rate = np.where(d > eps, (h_new - h) / dt, 0.0)
+    sol.iterations, sol.linear_solves = iters + pre_iters, solves + pre_solves
     sol.lam = lam_total
     sol.residuals.update(
         volume_drift=drift,
