@@ -14,9 +14,10 @@ reference about 7.5e3.
 a disc source (radius 0.05, rate 1) at the centre of an open disc of radius 1.5, on
 meshes of about 10k, 41k, 164k, 655k triangles (``Domain.disk`` with h = 0.04, 0.02,
 0.01, 0.005) up to the given ``t_end``, once per linear solver of ``--solvers``
-(``direct-unpruned`` is SuperLU on the Newton matrix with its stored zeros kept, the
-solver before they were pruned; ``direct-nd`` SuperLU in a nested-dissection order
-instead of COLAMD; ``direct-baseline`` the assembly of the git revision
+(``direct`` is SuperLU in the model's default nested-dissection order;
+``direct-colamd`` SuperLU with COLAMD and partial pivoting, the order before;
+``direct-unpruned`` COLAMD on the Newton matrix with its stored zeros kept, the solver
+before they were pruned; ``direct-baseline`` the assembly of the git revision
 ``--baseline`` with COLAMD, the code before the active-triangle assembly; a solver
 limited to a list of sizes by ``name@41k+164k``), and prints per run the steps, Newton
 iterations, Newton matrices, factorisations, preconditioner builds, Krylov iterations
@@ -31,7 +32,7 @@ Run:  python benchmarks/bench_bcre.py [--h 0.025] [--threads 1] [--rtol 2e-3]
       python benchmarks/bench_bcre.py --disc 10k:0.3,41k:0.3 --solvers direct,ilu
       [--profile] --threads 1
       python benchmarks/bench_bcre.py --disc 10k:0.02,41k:0.02 --profile --threads 1
-      --solvers direct-baseline,direct,direct-nd [--baseline 732d396]
+      --solvers direct-baseline,direct-colamd,direct [--baseline 732d396]
 
 ``--progress S`` prints the simulated time every ``S`` seconds of a Fig. 3 run (the
 rate of a run too long to finish), and every Fig. 3 case prints its time by part.
@@ -232,13 +233,14 @@ def open_disc_model(dom, linear_solver: str = "direct") -> BCREModel:
 def disc_run(dom, solver: str, baseline=None) -> dict:
     """The model of the open-disc growth run with one linear solver.
 
-    ``direct-unpruned``: SuperLU with the stored zeros kept; ``direct-nd``: SuperLU
-    in a nested-dissection order; ``direct-baseline``: SuperLU on the Newton matrices
-    of the discretisation class ``baseline`` (an earlier revision's)."""
+    ``direct``: SuperLU in the model's nested-dissection order; ``direct-colamd``:
+    SuperLU with COLAMD; ``direct-unpruned``: COLAMD with the stored zeros kept;
+    ``direct-baseline``: COLAMD on the Newton matrices of the discretisation class
+    ``baseline`` (an earlier revision's)."""
     name = "direct" if solver.startswith("direct") else solver
     model = open_disc_model(dom, name)
     model.prune = solver != "direct-unpruned"
-    model.nested_dissection = solver == "direct-nd"
+    model.nested_dissection = solver not in ("direct-colamd", "direct-unpruned", "direct-baseline")
     if solver == "direct-baseline":
         D = model.disc
         model.disc = baseline(

@@ -202,13 +202,14 @@ def test_krylov_solvers_match_the_direct_solver_to_the_newton_tolerance(direct_g
     assert ref.volume[-1] > 0.05  # a real pile: 0.3 / 4 delivered
 
 
-def test_nested_dissection_order_gives_the_direct_run(direct_growth):
-    _, ref = direct_growth
+def test_nested_dissection_order_gives_the_colamd_run(direct_growth):
+    ref_model, ref = direct_growth
+    assert ref_model._solver.order is not None  # the default: nested dissection
     dom = quarter_disk(1.0, 0.08, h_center=0.025, r_center=0.06)
     model = BCREModel(dom, nu=0.05, lam=0.005, source=fs.DiskSource((0, 0), 0.05, 1.0))
-    model.nested_dissection = True
+    model.nested_dissection = False
     res = model.run(t_end=0.3, dt=0.02)
-    assert model._solver.order is not None  # the run factorised in that order
+    assert model._solver.order is None  # the run factorised with COLAMD
     assert res.total_iterations == ref.total_iterations
     assert np.abs(res.h - ref.h).max() <= 1e-10 * np.abs(ref.h - ref.h0).max()
     np.testing.assert_allclose(res.m, ref.m, rtol=0, atol=1e-10 * ref.m.max())

@@ -142,3 +142,20 @@ def test_auto_choice_and_bad_values(monkeypatch):
         NewtonSolver("gmres")
     with pytest.raises(InputError, match="maxiter must be a positive integer"):
         NewtonSolver("ilu", maxiter=0)
+
+
+def test_threshold_pivoting_in_a_given_order_still_pivots_small_diagonals():
+    # a diagonal far below 0.01 of its column must be swapped out: without pivoting
+    # (threshold 0) the elimination of this matrix divides by 1e-13
+    rng = np.random.default_rng(4)
+    n = 60
+    A = sp.random(n, n, density=0.1, random_state=rng) + sp.diags(rng.uniform(1, 2, n))
+    A = sp.lil_matrix(A)
+    A[0, 0], A[0, 1], A[1, 0], A[1, 1] = 1e-13, 1.0, 1.0, 1.0
+    A = sp.csr_matrix(A)
+    b = rng.standard_normal(n)
+    order = np.arange(n)
+    for threshold, ok in ((0.01, True), (0.0, False)):
+        x = PermutedLU(A, order, pivot_threshold=threshold).solve(b)
+        res = np.linalg.norm(A @ x - b) / np.linalg.norm(b)
+        assert (res < 1e-13) == ok, (threshold, res)

@@ -300,11 +300,11 @@ class BCREModel(EngineModel):
         #: the values vanish wherever m = 0 on a flat surface) before solving with it.
         self.prune = True
         #: Factorise with SuperLU in a nested-dissection order of the mesh nodes (``h_i``
-        #: and ``m_i`` next to each other) instead of COLAMD.  Off: on the open-disc run
-        #: at 655k triangles (bench_bcre_assembly.txt) it took 139 instead of 59 ms of
-        #: factorisation per Newton iteration, although single grown-pile matrices
-        #: factorise faster with it (262k quarter disc: 1.3 instead of 2.9 s).
-        self.nested_dissection = False
+        #: and ``m_i`` next to each other), pivoting on the diagonal where it is at least
+        #: 0.01 of its column (:class:`~femsand.solvers.krylov.PermutedLU`); ``False``:
+        #: COLAMD with partial pivoting.  Newton matrices of the grown Fig. 3 pile on
+        #: 262k triangles factorise 3-5x faster so (2.3 instead of 7.8 s late in the run).
+        self.nested_dissection = True
         self.disc = None
         self._reset_profile()
         self.initial_configuration = Configuration(domain, k, as_source(source))

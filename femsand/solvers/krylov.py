@@ -88,11 +88,25 @@ class PermutedLU:
     (``(P b)_i = b_{order_i}``), in SuperLU's natural column order; :meth:`solve`
     solves with ``J``.  With a nested-dissection ``order`` of the mesh (see
     :func:`femsand.solvers.ordering.nested_dissection`) the fill is that of a planar
-    graph, :math:`O(n \\log n)`."""
+    graph, :math:`O(n \\log n)`.
 
-    def __init__(self, J: sp.spmatrix, order: np.ndarray):
+    ``pivot_threshold`` is SuperLU's ``diag_pivot_thresh``: the diagonal entry is the
+    pivot unless it is smaller than that fraction of the largest entry of its column.
+    SuperLU's default (1, partial pivoting) swaps rows wherever the off-diagonal
+    coupling of the BCRE matrix dominates and so undoes the ordering: on a Newton matrix
+    of the grown Fig. 3 pile on 262k triangles the factors held 102 million entries
+    instead of 23 million and took 14.7 instead of 2.3 s (COLAMD: 37 million, 7.8 s).
+    The threshold 0.01 still bounds the growth of the factors (residuals 1e-14 to 1e-13
+    relative there, as with COLAMD).
+    """
+
+    def __init__(self, J: sp.spmatrix, order: np.ndarray, pivot_threshold: float = 0.01):
         self.order = order
-        self.lu = spla.splu(sp.csc_matrix(sp.csr_matrix(J)[order][:, order]), permc_spec="NATURAL")
+        self.lu = spla.splu(
+            sp.csc_matrix(sp.csr_matrix(J)[order][:, order]),
+            permc_spec="NATURAL",
+            diag_pivot_thresh=pivot_threshold,
+        )
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         """``J^{-1} b``."""
