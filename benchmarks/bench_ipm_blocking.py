@@ -42,13 +42,11 @@ from bench_conic import case_setup, limit_threads  # noqa: E402
 SOURCE = np.array([0.6, 0.4])
 
 
-def capture_run(size: str, steps: int):
-    """The bin run on the whole mesh: (domain, model, problems of every step, warm
-    iterations of every step)."""
-    import femsand as fs
+def capture(model, steps: int, dt: float = 0.1):
+    """Run ``model`` for ``steps`` steps of ``dt``: the projection problems of every
+    step and the iterations of their (warm-started) interior-point solves."""
     from femsand.models import variational
 
-    dom, kw, _, dt = case_setup("bin", size)
     problems, iters = [], []
     solve = variational.BACKENDS["ipm"]
 
@@ -60,10 +58,20 @@ def capture_run(size: str, steps: int):
 
     variational.BACKENDS["ipm"] = recording
     try:
-        model = fs.VariationalModel(dom, solver="ipm", region="whole", **kw)
         model.run(steps * dt, dt)
     finally:
         variational.BACKENDS["ipm"] = solve
+    return problems, iters
+
+
+def capture_run(size: str, steps: int):
+    """The bin run on the whole mesh: (domain, problems of every step, warm iterations
+    of every step)."""
+    import femsand as fs
+
+    dom, kw, _, dt = case_setup("bin", size)
+    model = fs.VariationalModel(dom, solver="ipm", region="whole", **kw)
+    problems, iters = capture(model, steps, dt)
     return dom, problems, iters
 
 

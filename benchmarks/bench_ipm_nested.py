@@ -48,7 +48,7 @@ if os.path.isdir(os.path.join(_REPO, "femsand")) and _REPO not in sys.path:
     sys.path.insert(0, _REPO)
 
 from bench_conic import BASE_H, limit_threads  # noqa: E402
-from bench_ipm_blocking import SOURCE, centroids, classify  # noqa: E402
+from bench_ipm_blocking import SOURCE, capture, centroids, classify  # noqa: E402
 
 LEVEL = {"1k": 0, "4k": 1, "16k": 2, "65k": 3, "262k": 4}
 GAPS = (1e-2, 1e-3, 1e-4)
@@ -77,27 +77,6 @@ def chain(base_h: float, top: int):
         for i in range(1, top + 1)
     ]
     return models, maps
-
-
-def capture(model, steps: int, dt: float = 0.1):
-    """The run's projection problems and warm iterations per step."""
-    from femsand.models import variational
-
-    problems, iters = [], []
-    solve = variational.BACKENDS["ipm"]
-
-    def recording(problem, **opts):
-        sol = solve(problem, **opts)
-        problems.append(problem)
-        iters.append(sol.iterations)
-        return sol
-
-    variational.BACKENDS["ipm"] = recording
-    try:
-        model.run(steps * dt, dt)
-    finally:
-        variational.BACKENDS["ipm"] = solve
-    return problems, iters
 
 
 def first_below(hist, level: float) -> int:

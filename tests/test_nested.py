@@ -27,11 +27,8 @@ def _bin(refine: int):
     return fs.VariationalModel(dom, k=0.8, source=src, solver="ipm", region="whole")
 
 
-@pytest.fixture(scope="module")
-def nested_bin():
-    """(coarse model, fine model, map, the fine problem of the 4th step of a run)."""
-    coarse, fine = _bin(0), _bin(1)
-    nmap = nested_map(coarse.domain.mesh, fine.domain.mesh, coarse.free, fine.free, coarse.h0)
+def _last_problem(model, t_end: float, dt: float = 0.1):
+    """The projection problem of the last step of ``model.run(t_end, dt)``."""
     problems = []
     solve = variational.BACKENDS["ipm"]
 
@@ -41,10 +38,18 @@ def nested_bin():
 
     variational.BACKENDS["ipm"] = recording
     try:
-        fine.run(0.4, 0.1)
+        model.run(t_end, dt)
     finally:
         variational.BACKENDS["ipm"] = solve
-    return coarse, fine, nmap, problems[-1]
+    return problems[-1]
+
+
+@pytest.fixture(scope="module")
+def nested_bin():
+    """(coarse model, fine model, map, the fine problem of the 4th step of a run)."""
+    coarse, fine = _bin(0), _bin(1)
+    nmap = nested_map(coarse.domain.mesh, fine.domain.mesh, coarse.free, fine.free, coarse.h0)
+    return coarse, fine, nmap, _last_problem(fine, 0.4)
 
 
 def test_map_interpolates_and_keeps_gradients(nested_bin):
@@ -133,19 +138,7 @@ def test_solve_nested_gives_the_cold_answer():
         for a, b in zip(models[:-1], models[1:])
     ]
     fine = models[-1]
-    problems = []
-    solve = variational.BACKENDS["ipm"]
-
-    def recording(problem, **opts):
-        problems.append(problem)
-        return solve(problem, **opts)
-
-    variational.BACKENDS["ipm"] = recording
-    try:
-        fine.run(0.3, 0.1)
-    finally:
-        variational.BACKENDS["ipm"] = solve
-    pf = problems[-1]
+    pf = _last_problem(fine, 0.3)
     chain = galerkin_chain(pf, [m.problem for m in models[:-1]], maps)
     assert [p.ntri for p in chain] == [m.problem.ntri for m in models]
     assert chain[-1] is pf
