@@ -75,31 +75,44 @@ def capture_run(size: str, steps: int):
     return dom, problems, iters
 
 
+class Blocking:
+    """While active, records at every step-length computation of the interior point
+    the cones within a factor 2 of the limiting one, where fewer than 1 % of the cones
+    limit a step below 1 (not the uniform end game); ``records`` is the list of their
+    index arrays."""
+
+    def __enter__(self):
+        from femsand.solvers import cones
+
+        self.records = []
+        self._orig = cones.NTScaling.max_step
+        orig, records = self._orig, self.records
+
+        def recording(W, *ds):
+            worst = W.step_ratios(ds) if ds else None
+            if worst is not None and worst.max() > 1.0:
+                blk = np.flatnonzero(worst >= 0.5 * worst.max())
+                if blk.size <= 0.01 * worst.size:
+                    records.append(blk)
+            return orig(W, *ds)
+
+        cones.NTScaling.max_step = recording
+        return self
+
+    def __exit__(self, *exc):
+        from femsand.solvers import cones
+
+        cones.NTScaling.max_step = self._orig
+
+
 def blocking_solve(problem):
-    """Cold solve recording, at every step-length computation, the cones within a factor
-    2 of the limiting one, where fewer than 1 % of the cones limit a step below 1;
-    returns (solution, list of index arrays)."""
-    from femsand.solvers import cones
+    """Cold solve recording the blocking cones (:class:`Blocking`); returns (solution,
+    list of index arrays)."""
     from femsand.solvers.ipm import solve_ipm
 
-    records = []
-    max_step = cones.NTScaling.max_step
-
-    def recording(self, *ds):
-        worst = self.step_ratios(ds) if ds else None
-        # a step limited below 1 by a few cones (not the uniform end game)
-        if worst is not None and worst.max() > 1.0:
-            blk = np.flatnonzero(worst >= 0.5 * worst.max())
-            if blk.size <= 0.01 * worst.size:
-                records.append(blk)
-        return max_step(self, *ds)
-
-    cones.NTScaling.max_step = recording
-    try:
+    with Blocking() as blk:
         sol = solve_ipm(problem, warm_start=False)
-    finally:
-        cones.NTScaling.max_step = max_step
-    return sol, records
+    return sol, blk.records
 
 
 def classify(problem, sol):

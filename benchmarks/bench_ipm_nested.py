@@ -48,7 +48,7 @@ if os.path.isdir(os.path.join(_REPO, "femsand")) and _REPO not in sys.path:
     sys.path.insert(0, _REPO)
 
 from bench_conic import BASE_H, limit_threads  # noqa: E402
-from bench_ipm_blocking import SOURCE, capture, centroids, classify  # noqa: E402
+from bench_ipm_blocking import SOURCE, Blocking, capture, centroids, classify  # noqa: E402
 
 LEVEL = {"1k": 0, "4k": 1, "16k": 2, "65k": 3, "262k": 4}
 GAPS = (1e-2, 1e-3, 1e-4)
@@ -85,33 +85,6 @@ def first_below(hist, level: float) -> int:
         if i > 0 and max(r) <= level:
             return i
     return len(hist) - 1
-
-
-class Blocking:
-    """Records the blocking cones of every step-length computation while active."""
-
-    def __enter__(self):
-        from femsand.solvers import cones
-
-        self.records = []
-        self._orig = cones.NTScaling.max_step
-        orig, records = self._orig, self.records
-
-        def recording(W, *ds):
-            worst = W.step_ratios(ds) if ds else None
-            if worst is not None and worst.max() > 1.0:
-                blk = np.flatnonzero(worst >= 0.5 * worst.max())
-                if blk.size <= 0.01 * worst.size:
-                    records.append(blk)
-            return orig(W, *ds)
-
-        cones.NTScaling.max_step = recording
-        return self
-
-    def __exit__(self, *exc):
-        from femsand.solvers import cones
-
-        cones.NTScaling.max_step = self._orig
 
 
 def edge_distance(problem, sol, records, hmesh) -> float:
