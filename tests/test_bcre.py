@@ -339,7 +339,7 @@ def test_active_triangle_assembly_equals_the_whole_mesh_sums(eps):
             np.testing.assert_allclose(ev[key], ref[key], rtol=0, atol=1e-14 * scale)
     # the restriction is exercised: some triangles dry, some flat (L = 0 there)
     assert 0 < ev["act"].size < D.t.shape[0]
-    assert eps[1] > 0 or 0 < ev["mov"].size < D.t.shape[0]
+    assert eps[1] > 0 or 0 < ev["tri"].size < D.t.shape[0]
     J = D.jacobian(0.01, ev).toarray()
     assert np.abs(J - J_ref).max() <= 1e-14 * np.abs(J_ref).max()
 
@@ -352,7 +352,7 @@ def test_jacobian_matches_finite_differences_with_dry_and_flat_triangles():
     F, dt = model.load(0.1), 0.01
     hn, mn = 0.9 * h, 0.5 * m
     ev = D.evaluate(h, m)
-    assert 0 < ev["act"].size < D.t.shape[0] and 0 < ev["mov"].size < D.t.shape[0]
+    assert 0 < ev["act"].size < D.t.shape[0] and 0 < ev["tri"].size < D.t.shape[0]
     _check_jacobian(D, ev, h, m, hn, mn, dt, F)
 
 

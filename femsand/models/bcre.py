@@ -71,10 +71,12 @@ its vertices (``s > 0``: raising ``h_i`` steepens ``T``, i.e. ``i`` is uphill).
   on the triangles with rolling grains only, see
   :class:`~femsand.models.bcre_discretisation.BCREDiscretisation`) and factorised by
   SuperLU;
-  the factorisation is reused (simplified Newton) while the iteration contracts with
-  rate below 0.3 and the step size stays within 25 %, and fresh Newton steps are
-  damped by backtracking on the residual.  A step whose Newton iteration fails is
-  retried with a quarter of the step (half for fixed steps).  The step size is adapted
+  the factorisation is reused (simplified Newton) while that is cheaper than a new one
+  (:func:`rebuild_pays`: the iterations still needed at the observed contraction rate
+  against those of a fresh matrix plus the cost of building it) and the step size
+  stays within 25 %, and fresh Newton steps are damped by backtracking on the
+  residual.  A step whose Newton iteration fails is retried with a quarter of the step
+  (half for fixed steps).  The step size is adapted
   from the difference between the Euler step and the trapezoidal rule,
   :math:`e = (\mathcal M - \Delta t J)^{-1}\,\tfrac{\Delta t}{2}\,(F^{n+1} - F^n)`
   (filtered through the Newton matrix so stiff components do not inflate it), measured
@@ -107,6 +109,63 @@ from femsand.run.results import RunResult
 from femsand.solvers.krylov import NewtonSolver, choose_linear_solver
 
 __all__ = ["BCREModel", "BCREResult"]
+
+
+#: Newton also iterates until the volume defect of the step (the sum of its residual
+#: rows) is below this fraction of the stored and the delivered volume, so that the
+#: balance ``volume + lam * rolling_volume = inflow - outflow`` holds to 1e-9 over a
+#: thousand steps whatever ``newton_tol`` (the simplified Newton iteration keeps it but
+#: for the outflow through the open boundary).
+BALANCE_TOL = 1e-12
+
+#: Cost of building and factorising a Newton matrix, in simplified Newton iterations
+#: (residual and solve), at 17 000 unknowns; it grows as the fourth root of the size.
+#: Measured on the Fig. 3 runs (1 thread): 6.4 at 17k, 6.6 at 67k and about 12 at
+#: 264k unknowns.
+REBUILD_COST_17K = 6.0
+
+
+def rebuild_cost(unknowns: int) -> float:
+    r"""Cost of a new Newton matrix (assembly and factorisation) in Newton iterations
+    with a reused one, :math:`6\,(n / 17000)^{1/4}` for ``n`` unknowns: a deterministic
+    estimate, so that a run (and a run resumed from a checkpoint) takes the same
+    iterations on every machine."""
+    return REBUILD_COST_17K * (unknowns / 17000.0) ** 0.25
+
+
+def rebuild_pays(
+    theta: float, eta: float, tol: float, left: int, cost: float, fresh_rate: float
+) -> bool:
+    r"""Whether to rebuild the Newton matrix after an iteration with contraction rate
+    ``theta`` and (relative) update ``eta``.
+
+    With the matrix kept, reaching ``tol`` takes about
+    :math:`n_k = \log(\mathrm{tol}\,(1-\theta)/(\theta\eta)) / \log\theta` more
+    iterations (the stopping test :math:`\theta\eta/(1-\theta) \le \mathrm{tol}`);
+    with a new one, :math:`n_f = \log(\mathrm{tol}/\eta)/\log\theta_f` at the rate
+    ``fresh_rate`` plus the matrix's ``cost`` in iterations.  Rebuild if
+    :math:`n_k - n_f > \mathrm{cost}`, if ``n_k`` exceeds the ``left`` iterations of the
+    attempt, or if the iteration does not contract (``theta >= 1``).
+
+    Examples
+    --------
+    A slow reused matrix (rate 0.27, update 2e-4, tolerance 1e-9) needs 8.6 more
+    iterations, a fresh one 5.3 plus its cost:
+
+    >>> rebuild_pays(0.27, 2e-4, 1e-9, left=10, cost=5.0, fresh_rate=0.1)
+    False
+    >>> rebuild_pays(0.27, 2e-4, 1e-9, left=10, cost=3.0, fresh_rate=0.1)
+    True
+    >>> rebuild_pays(0.27, 2e-4, 1e-9, left=8, cost=5.0, fresh_rate=0.1)
+    True
+    """
+    if theta >= 1.0:
+        return True
+    if theta <= 0.0 or eta <= tol:
+        return False
+    keep = math.log(tol * (1.0 - theta) / (theta * eta)) / math.log(theta)
+    fresh = math.log(tol / eta) / math.log(fresh_rate)
+    return keep > left or keep - fresh > cost
 
 
 @dataclass(kw_only=True)
@@ -178,8 +237,13 @@ class BCREModel(EngineModel):
     dt0, dt_max : float, optional
         First and largest adaptive step (defaults ``1e-6 t_end`` and ``t_end / 20``).
     newton_tol : float
-        Newton stops when the update is below ``newton_tol`` times the size of
-        ``h - h0`` and of ``m`` (max norms).
+        Newton stops when the update (or, from the contraction rate, the error left) is
+        below ``newton_tol`` times the size of ``h - h0`` and of ``m`` (max norms).  The
+        default is 2000 times below the default ``rtol``: on the Fig. 3 case (65k
+        triangles) ``1e-6`` instead of ``1e-9`` changed the distance to the reference
+        profile from 0.148 % to 0.149 %.  Whatever the tolerance, Newton also iterates
+        until the volume defect of the step is below :data:`BALANCE_TOL` of the stored
+        and delivered volume.
     max_newton : int
         Newton iterations per attempt before the step is retried with ``dt / 4``.
     streamline_diffusion : float
@@ -256,7 +320,7 @@ class BCREModel(EngineModel):
         atol: float = 1e-6,
         dt0: float | None = None,
         dt_max: float | None = None,
-        newton_tol: float = 1e-9,
+        newton_tol: float = 1e-6,
         max_newton: int = 15,
         streamline_diffusion: float = 0.5,
         reg: float = 1e-2,
@@ -291,11 +355,12 @@ class BCREModel(EngineModel):
         self.space: P1Space = p1_space(domain.mesh)
         self.h0 = nodal_field(support, self.space, "support")
         k = triangle_field(k, self.space, "k (tangent of the angle of repose)")
-        #: Newton tuning (measured on the Fig. 3 runs): reuse the factorisation while the
-        #: contraction rate is below ``theta_max`` (2-3x faster than full Newton).
-        #: Starting from a linear extrapolation of the last step instead of the old
-        #: state made Newton diverge more often at the moving pile front.
-        self.reuse, self.theta_max = True, 0.3
+        #: Newton tuning (measured on the Fig. 3 runs): reuse the Newton matrix while
+        #: :func:`rebuild_pays` says so, with the contraction rate ``fresh_rate``
+        #: expected of a new matrix (2-3x faster than full Newton).  Starting from a
+        #: linear extrapolation of the last step instead of the old state made Newton
+        #: diverge more often at the moving front.
+        self.reuse, self.fresh_rate = True, 0.3
         #: Drop the exact zeros of the Newton matrix (the pattern covers the whole mesh,
         #: the values vanish wherever m = 0 on a flat surface) before solving with it.
         self.prune = True
@@ -451,7 +516,9 @@ class BCREModel(EngineModel):
         prof["assembly"] += clock() - tic
         out = StepOutcome(state={"h": h, "m": m}, converged=False, residual=float(np.abs(R).max()))
         eta_prev = None
-        for _ in range(self.max_newton):
+        cost = rebuild_cost(2 * N)
+        volume = float(D.V @ np.abs(h - self.h0)) + self.lam * float(D.V @ m)
+        for it in range(self.max_newton):
             if not lu:
                 tic = clock()
                 if "L" not in ev:
@@ -494,9 +561,13 @@ class BCREModel(EngineModel):
             eta = max(float(np.abs(dx[:N]).max()) / scale_h, float(np.abs(dx[N:]).max()) / scale_m)
             theta = eta / eta_prev if eta_prev else 0.0
             eta_prev = eta
-            if eta <= self.newton_tol or (
-                0 < theta < 1 and theta / (1 - theta) * eta <= self.newton_tol
-            ):
+            # the step's volume defect: the sum of the residual rows but the Dirichlet ones
+            # (stored volume change minus inflow plus outflow, reaction included)
+            defect = abs(float(R.sum()) - float(R[D.fixed].sum()))
+            if (
+                eta <= self.newton_tol
+                or (0 < theta < 1 and theta / (1 - theta) * eta <= self.newton_tol)
+            ) and defect <= BALANCE_TOL * (volume + float(dt * F.sum())):
                 out.converged = bool(np.isfinite(x).all())
                 break
             if not fresh and theta >= 1.0:
@@ -505,7 +576,9 @@ class BCREModel(EngineModel):
             if eta > 1e6:
                 self._lu = None  # diverging: give up, the step is retried
                 return out
-            if theta > self.theta_max or not self.reuse:
+            if not self.reuse or rebuild_pays(
+                theta, eta, self.newton_tol, self.max_newton - it - 1, cost, self.fresh_rate
+            ):
                 lu = False  # slow: rebuild the matrix at this iterate
         else:
             return out

@@ -9,7 +9,8 @@ so are their derivatives with respect to ``h``.  They vanish identically on a tr
 none of whose vertices carries rolling grains, so they are evaluated on the *active*
 triangles only (a vertex with ``m != 0``): the residual costs :math:`O(\#\text{active})`
 plus a few nodal vector operations, and its values are those of the whole-mesh sums (the
-skipped contributions are exact zeros).  Only the Newton matrix needs whole-mesh terms:
+skipped contributions are exact zeros).  The residual applies ``L`` edge by edge without
+forming its element matrices (:meth:`BCREDiscretisation.transport_apply`).  Only the Newton matrix needs whole-mesh terms:
 :math:`\partial_m E_i = V_i \Psi_i/\nu` at every node and the transport operator
 ``L(h)`` on every triangle where it does not vanish (``grad h != 0``, or every
 triangle if :math:`\varepsilon_m > 0`).
@@ -250,94 +251,161 @@ class BCREDiscretisation:
     def transport(self, s: np.ndarray, tri: np.ndarray | None = None, m: np.ndarray | None = None):
         r"""Element transport operator ``L`` (T, 3, 3) on the triangles ``tri`` (all for
         ``None``) and, given their element values ``m`` (T, 3), the derivative
-        :math:`\partial_{h_l} (L m)_i` (T, 3, 3).
+        :math:`\partial_{h_l} (L m)_i` (T, 3, 3) of :meth:`transport_derivative`.
 
         :math:`L^0_{ij} = |T| s_i / 3 + \delta |T| s_i s_j + \varepsilon_m |T| G_{ij}`
         (``G_ij = grad phi_i . grad phi_j``, :math:`\delta = \mathrm{sd} / \sum_k |s_k|`),
         then discrete upwinding on the three edges.
         """
-        A, G = _take(self.area, tri), _take(self.G, tri)
-        As3 = A[:, None] * s / 3.0
-        L0 = np.repeat(As3[:, :, None], 3, axis=2)  # C_ij = A s_i / 3
+        A = _take(self.area, tri)
+        L = np.repeat((A[:, None] * s / 3.0)[:, :, None], 3, axis=2)  # C_ij = A s_i / 3
         if self.sd > 0:
-            a = _take(self.a, tri)
-            abs_s = np.sqrt(s * s + (a * a)[:, None])
-            sig = abs_s.sum(axis=1)  # 1 / delta_T
-            c = self.sd * A / sig
-            L0 += c[:, None, None] * s[:, :, None] * s[:, None, :]
+            c = self.sd * A / self._abs_s(s, tri).sum(axis=1)
+            L += c[:, None, None] * s[:, :, None] * s[:, None, :]
         if self.eps_m > 0:
-            L0 += self.eps_m * A[:, None, None] * G
-        L = L0.copy()
-        pairs = ((0, 1), (0, 2), (1, 2))
-        dlist = []
-        for i, j in pairs:
-            d = np.maximum(0.0, np.maximum(L0[:, i, j], L0[:, j, i]))
+            L += self.eps_m * A[:, None, None] * _take(self.G, tri)
+        for i, j in self.EDGES:
+            d = np.maximum(0.0, np.maximum(L[:, i, j], L[:, j, i]))
             L[:, i, j] -= d
             L[:, j, i] -= d
             L[:, i, i] += d
             L[:, j, j] += d
-            dlist.append(d)
-        if m is None:
-            return L, None
-        # derivative of (L m)_i with respect to h_l
-        A3 = (A / 3.0)[:, None, None]
-        dLm = A3 * G * m.sum(axis=1)[:, None, None]  # C part
-        if self.sd > 0:
-            sm = (s * m).sum(axis=1)
-            Gm = np.einsum("tjl,tj->tl", G, m)
-            dsig = np.einsum("tk,tkl->tl", s / abs_s, G) / sig[:, None]  # d log sig / d h_l
-            dLm += c[:, None, None] * (
-                G * sm[:, None, None]
-                + s[:, :, None] * Gm[:, None, :]
-                - (s * sm[:, None])[:, :, None] * dsig[:, None, :]
-            )
+        return L, (None if m is None else self.transport_derivative(s, tri, m))
 
-        # discrete upwinding: d_ij = L0_ab on the triangles where it is > 0, with (a, b)
-        # = (i, j) if L0_ij >= L0_ji else (j, i); its derivative
-        # d L0_ab / d h_l = |T| G_al / 3 + c (G_al s_b + s_a G_bl - s_a s_b dsig_l)
-        for (i, j), d in zip(pairs, dlist):
-            on = np.flatnonzero(d > 0)
-            if on.size == 0:
-                continue
-            fwd = L0[on, i, j] >= L0[on, j, i]
-            a, b = np.where(fwd, i, j), np.where(fwd, j, i)
-            Ga, Gb = G[on, a], G[on, b]  # (n, 3)
-            dd = A3[on, 0] * Ga
-            if self.sd > 0:
-                sa, sb = s[on, a], s[on, b]
-                dd = dd + c[on, None] * (
-                    Ga * sb[:, None] + sa[:, None] * Gb - (sa * sb)[:, None] * dsig[on]
-                )
-            dd *= (m[on, i] - m[on, j])[:, None]
-            dLm[on, i] += dd
-            dLm[on, j] -= dd
-        return L, dLm
+    #: local vertex pairs of the three edges of a triangle
+    EDGES = ((0, 1), (0, 2), (1, 2))
+
+    def _abs_s(self, s: np.ndarray, tri: np.ndarray | None) -> np.ndarray:
+        """The smoothed :math:`|s_i|` of the streamline diffusion (T, 3)."""
+        a = _take(self.a, tri)
+        return np.sqrt(s * s + (a * a)[:, None])
+
+    def transport_derivative(
+        self, s: np.ndarray, tri: np.ndarray | None, m: np.ndarray
+    ) -> np.ndarray:
+        r"""``dLm[T, i, l]`` :math:`= \partial (L m)_i / \partial h_l` on the triangles
+        ``tri`` (all for ``None``) from their element values ``m`` (T, 3).
+
+        Without upwinding, with :math:`c = \mathrm{sd}\,|T|/\sigma`,
+        :math:`\sigma = \sum_k |s_k|` and :math:`\partial_l \log\sigma = \sigma_l`:
+
+        .. math::  \partial_l (L^0 m)_i = G_{il}\,(\tfrac{|T|}{3}\textstyle\sum_j m_j
+                   + c\, s\cdot m) + c\, s_i\,((G m)_l - (s\cdot m)\,\sigma_l);
+
+        an upwinded edge ``(i, j)`` (:math:`d_{ij} = L^0_{ab} > 0` with ``a`` its
+        upstream end, :math:`s_a \ge s_b`) adds
+        :math:`\partial_l d_{ij}\,(m_i - m_j)` to row ``i`` and its negative to row
+        ``j``, :math:`\partial_l L^0_{ab} = |T| G_{al}/3 + c\,(G_{al} s_b + s_a G_{bl}
+        - s_a s_b \sigma_l)`.
+        """
+        A, G = _take(self.area, tri), _take(self.G, tri)
+        A3 = A / 3.0
+        alpha = A3 * m.sum(axis=1)
+        c = None
+        if self.sd > 0:
+            abs_s = self._abs_s(s, tri)
+            sig = abs_s.sum(axis=1)
+            c = self.sd * A / sig
+            sm = (s * m).sum(axis=1)
+            dsig = np.einsum("tk,tkl->tl", s / abs_s, G) / sig[:, None]  # d log sig / d h_l
+            alpha += c * sm
+            w = np.einsum("tjl,tj->tl", G, m) - sm[:, None] * dsig
+            dLm = (c[:, None] * s)[:, :, None] * w[:, None, :]
+            dLm += G * alpha[:, None, None]
+        else:
+            dLm = G * alpha[:, None, None]
+        for i, j in self.EDGES:
+            si, sj = s[:, i], s[:, j]
+            d = A3 * np.maximum(si, sj)
+            if c is not None:
+                d += c * si * sj
+            if self.eps_m > 0:
+                d += self.eps_m * A * G[:, i, j]
+            fwd = (si >= sj)[:, None]
+            Ga = np.where(fwd, G[:, i], G[:, j])  # (T, 3): the upstream vertex a
+            dd = A3[:, None] * Ga
+            if c is not None:
+                Gb = np.where(fwd, G[:, j], G[:, i])
+                sa, sb = np.maximum(si, sj), np.minimum(si, sj)
+                dd += c[:, None] * (Ga * sb[:, None] + sa[:, None] * Gb - (sa * sb)[:, None] * dsig)
+            dd *= np.where(d > 0, m[:, i] - m[:, j], 0.0)[:, None]
+            dLm[:, i] += dd
+            dLm[:, j] -= dd
+        return dLm
+
+    def transport_apply(self, s: np.ndarray, tri: np.ndarray, m: np.ndarray) -> np.ndarray:
+        r"""Element values of ``L m`` (T, 3) on the triangles ``tri``, from their element
+        values ``m`` (T, 3), without forming ``L`` (see :meth:`transport`):
+
+        .. math::  (L^0 m)_i = \tfrac{|T|}{3} s_i \textstyle\sum_j m_j
+                   + \delta |T| s_i (s \cdot m) + \varepsilon_m |T| (G m)_i ,
+
+        then on each edge ``(i, j)`` the upwinding
+        :math:`d_{ij} = \max(0, L^0_{ij}, L^0_{ji})` adds :math:`d_{ij}(m_i - m_j)` to row
+        ``i`` and its negative to row ``j``; :math:`\max(L^0_{ij}, L^0_{ji}) =
+        \tfrac{|T|}{3}\max(s_i, s_j) + \delta |T| s_i s_j + \varepsilon_m |T| G_{ij}`.
+        """
+        A = self.area[tri]
+        A3 = A / 3.0
+        Lm = (A3 * m.sum(axis=1))[:, None] * s
+        c = None
+        if self.sd > 0:
+            c = self.sd * A / self._abs_s(s, tri).sum(axis=1)
+            Lm += (c * (s * m).sum(axis=1))[:, None] * s
+        if self.eps_m > 0:
+            G = self.G[tri]
+            Lm += (self.eps_m * A)[:, None] * np.einsum("tij,tj->ti", G, m)
+        for i, j in self.EDGES:
+            si, sj = s[:, i], s[:, j]
+            d = A3 * np.maximum(si, sj)
+            if c is not None:
+                d += c * si * sj
+            if self.eps_m > 0:
+                d += (self.eps_m * A) * G[:, i, j]
+            np.maximum(d, 0.0, out=d)
+            d *= m[:, i] - m[:, j]
+            Lm[:, i] += d
+            Lm[:, j] -= d
+        return Lm
 
     # -- residual and Jacobian ---------------------------------------------------------
     def evaluate(self, h: np.ndarray, m: np.ndarray, jacobian: bool = True) -> dict:
         r"""Spatial terms at ``(h, m)``: exchange ``E``, transport ``L m``, outflow ``B``
-        (all ``(N,)``, from the active triangles) and, with ``jacobian``, their
-        derivatives: the element blocks :math:`\partial_h E`, :math:`\partial_h (L m)`
-        on the active triangles ``act``, the operator ``L`` on the triangles ``mov``
-        where it does not vanish, the diagonal :math:`\partial_m E` at every node."""
+        (all ``(N,)``, from the active triangles ``act``, those with a vertex where
+        ``m != 0``) and, with ``jacobian``, their derivatives: the element blocks
+        :math:`\partial_h E` and :math:`\partial_h (L m)` on ``act``, the operator ``L``
+        on the triangles ``tri`` where it does not vanish (``act`` and those with
+        ``grad h != 0``; every triangle if :math:`\varepsilon_m > 0`), and the diagonal
+        :math:`\partial_m E` at every node."""
         N = self.N
         act = self.active_triangles(m)
         tA = self.t[act]
+        mA = m[tA]
         if jacobian:  # whole-mesh slopes (for d E / d m), their derivatives where m != 0
             full = self.local(h, derivatives=False)
             Psi, sigma_all = self.upwind_psi(full["q"])
+            s_all = full["s"]
+            if self.eps_m > 0:
+                tri = None
+            else:
+                moving = (s_all[:, 0] != 0) | (s_all[:, 1] != 0) | (s_all[:, 2] != 0)
+                moving[act] = True
+                tri = np.flatnonzero(moving)
+            L = self.transport(_take(s_all, tri), tri)[0]
+            tT = _take(self.t, tri)
+            Lm_T = np.einsum("tij,tj->ti", L, m[tT])
             loc = {key: v[act] for key, v in full.items()}
             loc["dq"] = self.slope_derivatives(loc, act)
             sigma = sigma_all[act]
         else:
+            tT = tA
             loc = self.local(h, act, derivatives=False)
             Psi, sigma = self.upwind_psi(loc["q"], act)  # exact where m != 0
+            Lm_T = self.transport_apply(loc["s"], act, mA)
         nz = np.flatnonzero(m)
         E = np.zeros(N)
         E[nz] = self.V[nz] * m[nz] * Psi[nz] / self.nu
-        mA = m[tA]
-        LA, dLm = self.transport(loc["s"], act, mA if jacobian else None)
-        Lm = np.bincount(tA.ravel(), weights=np.einsum("tij,tj->ti", LA, mA).ravel(), minlength=N)
+        Lm = np.bincount(tT.ravel(), weights=Lm_T.ravel(), minlength=N)
         # outflow through the open boundary (lumped on the facet)
         g = np.einsum("tid,ti->td", self.bf_dphi, h[self.t[self.bf_tri]])
         gn = -(g * self.bf_n).sum(axis=1)  # b . n
@@ -346,17 +414,15 @@ class BCREDiscretisation:
         B = np.bincount(
             self.bf_nodes.ravel(), weights=(bw[:, None] * m[self.bf_nodes]).ravel(), minlength=N
         )
-        res = dict(E=E, Lm=Lm, B=B)
+        res = dict(E=E, Lm=Lm, B=B, act=act)
         if not jacobian:
             return res
-        mov = None if self.eps_m > 0 else np.flatnonzero((full["s"] != 0).any(axis=1))
         # dE_i/dh_l = (V m / nu)_i * sum_T sigma_Ti * (-dq_Til)
         coef = (self.V * m / self.nu)[tA]  # (T, 3)
         res["dE_dh"] = -(coef * sigma)[:, :, None] * loc["dq"]  # (T, i, l)
         res["dE_dm"] = self.V * Psi / self.nu  # diagonal
-        res["L"] = self.transport(_take(full["s"], mov), mov)[0]
-        res["dLm_dh"] = dLm  # (T, i, l)
-        res["act"], res["mov"] = act, mov
+        res["L"], res["tri"] = L, tri
+        res["dLm_dh"] = self.transport_derivative(loc["s"], act, mA)  # (T, i, l)
         res["B_diag"] = np.bincount(self.bf_nodes.ravel(), weights=np.repeat(bw, 2), minlength=N)
         # dB_a/dh_l = half * 1[gn > 0] * m_a * (-dphi_l . n)
         res["dB_dh"] = (
@@ -403,13 +469,13 @@ class BCREDiscretisation:
 
         Dirichlet ``h`` rows replaced by identity rows.
         """
-        act, mov = ev["act"], ev["mov"]
+        act = ev["act"]
         dEh = ev["dE_dh"]
         idx = np.concatenate(
             (
                 self._pos_hh[act].ravel(),
                 self._pos_mh[act].ravel(),
-                _take(self._pos_mm, mov).ravel(),
+                _take(self._pos_mm, ev["tri"]).ravel(),
                 self._pos_diag,
                 self._pos_hm,
                 self._pos_b.ravel(),
