@@ -215,6 +215,23 @@ def test_nested_dissection_order_gives_the_colamd_run(direct_growth):
     np.testing.assert_allclose(res.m, ref.m, rtol=0, atol=1e-10 * ref.m.max())
 
 
+def test_reused_newton_matrices_give_the_full_newton_answer(direct_growth):
+    """The simplified Newton iteration (matrices reused while that pays) and full Newton
+    (a new matrix every iteration) stop within the Newton tolerance of each other, with
+    far fewer factorisations."""
+    ref_model, ref = direct_growth
+    dom = quarter_disk(1.0, 0.08, h_center=0.025, r_center=0.06)
+    model = BCREModel(dom, nu=0.05, lam=0.005, source=fs.DiskSource((0, 0), 0.05, 1.0))
+    model.reuse = False
+    full = model.run(t_end=0.3, dt=0.02)
+    assert full.total_factorizations == full.total_iterations
+    assert ref.total_factorizations < 0.5 * full.total_factorizations
+    tol = 10 * ref_model.newton_tol
+    assert np.abs(full.h - ref.h).max() <= tol * np.abs(ref.h - ref.h0).max()
+    assert np.abs(full.m - ref.m).max() <= tol * ref.m.max()
+    assert full.balance_error.max() < 1e-9 and ref.balance_error.max() < 1e-9
+
+
 def test_direct_profile_counts_every_factorisation(direct_growth):
     model, res = direct_growth
     p = model.profile
