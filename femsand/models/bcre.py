@@ -29,7 +29,7 @@ its vertices (``s > 0``: raising ``h_i`` steepens ``T``, i.e. ``i`` is uphill).
   :math:`|h_x|^2 \approx \max((D^-h)^+, (D^+h)^-)^2` in 1D.  Vertex ``i`` sees in ``T``
   the slope :math:`q_{T,i} = \chi_{T,i}\,|g_T|^2/k^2` with
   :math:`\chi = S(\cos\theta_{T,i}/c_0)`, :math:`\cos\theta = s_{T,i}/(|g_T||\nabla\phi_i|)`,
-  ``S`` the C1 smoothstep and :math:`c_0 = 0.1` (``chi = 1`` uphill, ``0`` at the
+  ``S`` the C1 smoothstep and :math:`c_0 = 0.3` (``chi = 1`` uphill, ``0`` at the
   bottom), and the node takes the steepest of them through a smooth minimum:
 
   .. math::  E_i = \frac{V_i\,m_i}{\nu}\,\Psi_i, \qquad
@@ -37,7 +37,13 @@ its vertices (``s > 0``: raising ``h_i`` steepens ``T``, i.e. ``i`` is uphill).
                     = \mu_i - \frac1p\log\sum_{T\ni i}\frac{|T|}{3V_i}
                       e^{-p\,(1 - q_{T,i} - \mu_i)},
 
-  :math:`\mu_i = \min_T (1 - q_{T,i})`, ``p = 1000``.  ``E_i`` is added to the ``h`` row
+  :math:`\mu_i = \min_T (1 - q_{T,i})`, ``p = 1000``.  The width :math:`c_0` does not
+  change the limit :math:`h \to 0` (some triangle at a vertex always lies uphill by more
+  than :math:`c_0`) but sets how sharply Newton sees the switch between triangles: on
+  the Fig. 3 case (65k triangles) :math:`c_0 = 0.3` took 148 factorisations and 1234
+  Newton iterations against 606 and 2517 with :math:`c_0 = 0.1`, with the same largest
+  slope (1.0006 k) and the profile 0.176 % instead of 0.149 % from the axisymmetric
+  reference.  ``E_i`` is added to the ``h`` row
   and removed from the ``m`` row of node ``i`` (the exchange conserves volume node by
   node and is diagonal, hence implicit and positivity preserving, in ``m``).  A node
   with ``m_i > 0`` stops growing when its steepest downhill triangle reaches ``k``, and

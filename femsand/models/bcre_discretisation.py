@@ -68,7 +68,7 @@ class BCREDiscretisation:
         eps_m: float,
         sd: float,
         reg: float,
-        c0: float = 0.1,
+        c0: float = 0.3,
         sharpness: float = 1000.0,
     ):
         mesh = domain.mesh
