@@ -54,14 +54,50 @@ LEVEL = {"1k": 0, "4k": 1, "16k": 2, "65k": 3, "262k": 4}
 GAPS = (1e-2, 1e-3, 1e-4)
 
 
-def chain(base_h: float, top: int):
+#: Starts of the fine problems of a whole run, each step in turn, with the levels' states
+#: kept between the steps (:class:`femsand.solvers.nested.NestedSolver`, level 1e-2).
+VARIANTS = {
+    "r": dict(coarse="parent"),
+    "rc": dict(coarse="parent", theta=1.0),
+    "r0w": dict(coarse="coarsest"),
+    "w": dict(coarse="warm"),
+    "wc": dict(coarse="warm", theta=1.0),
+    "rg": dict(coarse="parent", centrality=2),
+    "rd": dict(coarse="parent", fine="deep"),
+    "rd1": dict(coarse="parent", fine="deep", deep=1e-3),
+    "r0wd": dict(coarse="coarsest", fine="deep"),
+    "rd1g": dict(coarse="parent", fine="deep", deep=1e-3, centrality=2),
+    "rdg": dict(coarse="parent", fine="deep", centrality=2),
+    "rgg": dict(coarse="parent", centrality=2, coarse_options=dict(centrality=2)),
+    "rg3": dict(coarse="parent", centrality=3),
+    "wg": dict(fine="warm", centrality=2),
+    "ra": dict(fine="auto"),
+    "rag": dict(fine="auto", centrality=2),
+}
+
+
+def case(name: str, base_h: float | None):
+    """(coarsest domain, model keywords, dt) of the walled bin or the open disc."""
+    import femsand as fs
+
+    if name == "bin":
+        h = 2 * BASE_H["bin"] if base_h is None else base_h
+        base = fs.Domain.rectangle((0.0, 0.0), (2.0, 1.0), h=h, open="top")
+        kw = dict(k=0.8, support=0.0, source=fs.DiskSource((0.6, 0.4), 0.1, 1.0))
+        return base, kw, 0.1
+    h = 2 * BASE_H["disc"] if base_h is None else base_h
+    base = fs.Domain.disk(1.0, h=h)
+    kw = dict(k=1.0, support=0.0, source=fs.PointSource((0.0, 0.0), 1.0))
+    return base, kw, np.pi * 0.9**3 / 3 / 20
+
+
+def chain(base_h: float | None, top: int, name: str = "bin"):
     """Models (whole mesh, package defaults) on the nested meshes 0..top and the maps
     between consecutive ones."""
     import femsand as fs
     from femsand.solvers.nested import nested_map
 
-    base = fs.Domain.rectangle((0.0, 0.0), (2.0, 1.0), h=base_h, open="top")
-    kw = dict(k=0.8, support=0.0, source=fs.DiskSource((0.6, 0.4), 0.1, 1.0))
+    base, kw, _ = case(name, base_h)
     models = [
         fs.VariationalModel(base.refined(i), solver="ipm", region="whole", **kw)
         for i in range(top + 1)
@@ -207,13 +243,52 @@ def nested_solves(problem_f, models, maps, level: int, hmesh: float):
     return out
 
 
+def run_variants(problems, iters, models, maps, level: int, variants, t0: float) -> None:
+    """Every step of the run solved in turn from each start of ``variants``
+    (:data:`VARIANTS`): fine iterations and cost per step, mean and max."""
+    from femsand.solvers.nested import NestedSolver
+
+    templates = [m.problem for m in models[:level]]
+    fine = {"run": list(iters)}
+    cost = {"run": [float(i) for i in iters]}
+    for v in variants:
+        ns = NestedSolver(templates, maps[1 : level + 1], **VARIANTS[v])
+        fine[v], cost[v] = [], []
+        tv = time.perf_counter()
+        for p in problems:
+            sol = ns.solve(p)
+            fine[v].append(sol.iterations)
+            cost[v].append(sol.residuals["nested_cost"])
+        print(
+            f"{'':7s} {v:>4s}: fine mean {np.mean(fine[v]):5.1f}, max {max(fine[v]):3d}; "
+            f"cost mean {np.mean(cost[v]):5.1f}, max {max(cost[v]):5.1f} "
+            f"(per step: {' '.join(map(str, fine[v]))}); {time.perf_counter() - tv:.0f} s",
+            flush=True,
+        )
+    if "r" in fine:
+        best = np.minimum(fine["run"], fine["r"])
+        print(
+            f"{'':7s} the better of run and r at each step (known afterwards): mean "
+            f"{best.mean():.1f}, max {best.max()}",
+            flush=True,
+        )
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="16k,65k")
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--at", default="2,5,10,15,20", help="steps (1-based) solved again")
     ap.add_argument("--gaps", default="1e-2,1e-3,1e-4", help="levels L of the starts")
-    ap.add_argument("--base-h", type=float, default=2 * BASE_H["bin"])
+    ap.add_argument("--case", default="bin", choices=("bin", "disc"))
+    ap.add_argument(
+        "--base-h", type=float, default=None, help="coarsest mesh size (twice bench_conic's)"
+    )
+    ap.add_argument(
+        "--variants",
+        default="",
+        help=f"starts solved at every step of the run, in turn ({', '.join(VARIANTS)})",
+    )
     ap.add_argument(
         "--full",
         type=float,
@@ -223,7 +298,11 @@ def main(argv=None) -> None:
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
     limit_threads(args.threads)
-    at = [int(a) for a in args.at.split(",")]
+    at = [] if args.at.lower() in ("", "none") else [int(a) for a in args.at.split(",")]
+    variants = [v for v in args.variants.split(",") if v]
+    for v in variants:
+        if v not in VARIANTS:
+            raise SystemExit(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)}")
     global GAPS
     GAPS = tuple(float(g) for g in args.gaps.split(","))
     sizes = args.sizes.split(",")
@@ -231,7 +310,9 @@ def main(argv=None) -> None:
         f"bench_ipm_nested: {' '.join(sys.argv)}; "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; load {os.getloadavg()[0]:.2f}"
     )
-    models, maps = chain(args.base_h, max(LEVEL[s] for s in sizes))
+    models, maps = chain(args.base_h, max(LEVEL[s] for s in sizes), args.case)
+    dt = case(args.case, args.base_h)[2]
+    print(f"case: {args.case}, dt {dt:.4g}")
     print("meshes: " + ", ".join(f"{m.problem.ntri}" for m in models) + " triangles")
     gl = [f"{L:.0e}" for L in GAPS]
     hdr = (
@@ -254,7 +335,7 @@ def main(argv=None) -> None:
         lv = LEVEL[size]
         t0 = time.perf_counter()
         model = models[lv]
-        problems, iters = capture(model, max(args.steps, max(at)))
+        problems, iters = capture(model, max([args.steps, *at]), dt)
         hmesh = model.domain.mesh_size
         for step in at:
             p = problems[step - 1]
@@ -304,6 +385,8 @@ def main(argv=None) -> None:
                 f"(per step: {' '.join(map(str, fine))})"
             )
         print(line + f"; {time.perf_counter() - t0:.0f} s", flush=True)
+        if variants:
+            run_variants(problems, iters, models, maps, lv, variants, t0)
     print(
         "cold / run: fine iterations from the cold start / in the run (warm start); n@L: "
         "fine iterations from the two-level nested start at level L (-1: not solved in 80); "

@@ -38,7 +38,7 @@ from femsand.solvers.projection import (
     warm_state,
 )
 
-__all__ = ["solve_ipm"]
+__all__ = ["solve_ipm", "warm_point"]
 
 log = logging.getLogger(__name__)
 
@@ -612,6 +612,32 @@ def solve_ipm(
             "cache": cache,
             **_pack_iterates(stored_levels, stored_x, stored_z),
         },
+    )
+
+
+def warm_point(
+    problem: ProjectionProblem,
+    warm,
+    *,
+    warm_kappa: float = 3.0,
+    warm_shift: float = 1e-2,
+    warm_shift_max: float = 0.1,
+):
+    """The start :func:`solve_ipm` takes with ``warm_start="iterate"`` (same parameters).
+
+    Returns
+    -------
+    tuple or None
+        ``(how, level, x, s, z)``: ``how`` is ``"iterate"`` (``level`` the stored
+        iterate's) or ``"shift"`` (``level`` NaN), ``s`` and ``z`` of shape (3, T), to be
+        passed on as ``start=(x, s, z)``; None where the cold start would be taken.
+    """
+
+    class _Scale:
+        nb = max(np.linalg.norm(problem.b), 1e-300)
+
+    return _warm_point(
+        warm_state(warm), problem, ConeMap(problem), _Scale, warm_kappa, warm_shift, warm_shift_max
     )
 
 

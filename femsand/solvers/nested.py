@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from femsand.solvers.projection import ProjectionProblem
+from femsand.solvers.projection import ProjectionProblem, ProjectionSolution, warm_state
 
 __all__ = [
     "NestedMap",
@@ -42,6 +42,8 @@ __all__ = [
     "prolong_iterate",
     "galerkin_chain",
     "solve_nested",
+    "centred",
+    "NestedSolver",
 ]
 
 
@@ -268,3 +270,194 @@ def solve_nested(problems, maps, *, level: float = 1e-2, dual: str = "smooth", *
     sol.residuals["nested_iterations"] = its
     sol.residuals["nested_cost"] = float(sum(n * p.ntri / T for n, p in zip(its, problems)))
     return sol
+
+
+def centred(problem: ProjectionProblem, start, theta: float):
+    """``start = (x, s, z)`` with ``z_0`` raised on every cone by one constant so that
+    the relative gap is at least ``theta`` times the relative dual residual (``z_0``
+    does not enter ``A^T z``: the residuals are unchanged, the cones more central)."""
+    from femsand.solvers.cones import ConeMap
+
+    x, s, z = start
+    if theta <= 0:
+        return x, s, z
+    Mx = problem.M @ x
+    r = Mx - problem.b + ConeMap(problem).transpose(z)
+    dres = np.linalg.norm(r) / max(np.linalg.norm(problem.b), np.linalg.norm(Mx), 1e-300)
+    denom = max(abs(float(x @ Mx)), abs(float(problem.b @ x)), 1e-300)
+    gap = float(np.vdot(s, z))
+    want = theta * dres * denom
+    if gap < want:
+        z = z.copy()
+        z[0] += (want - gap) / float(s[0].sum())
+    return x, s, z
+
+
+class NestedSolver:
+    """The projection problems of a run on the finest of nested meshes, each solved from
+    the coarse levels' iterates, with every level's state kept between the steps.
+
+    Parameters
+    ----------
+    templates : sequence of ProjectionProblem
+        Problems of the coarser meshes, coarsest first (as :func:`galerkin_chain`).
+    maps : sequence of NestedMap
+        ``maps[i]`` from mesh ``i`` to mesh ``i + 1`` (the last one to the fine mesh).
+    level : float, optional
+        Level of the iterate a coarse level hands on (:func:`solve_nested`).
+    coarse : {"parent", "coarsest", "warm"}, optional
+        How the coarse levels start: ``"parent"``: the coarsest cold, each other one from
+        the coarser iterate (:func:`solve_nested`); ``"coarsest"``: the same, the coarsest
+        from its own previous step (the run's warm start); ``"warm"``: every coarse level
+        from its own previous step, so that after the first step only the finest coarse
+        level is solved.
+    fine : {"parent", "warm"}, optional
+        The fine level from the coarse iterate or its own previous step.
+    theta : float, optional
+        The carried starts are made central to ``theta`` (:func:`centred`; 0: as carried).
+    **options
+        Passed to :func:`femsand.solvers.ipm.solve_ipm` on the fine level.
+    """
+
+    def __init__(
+        self,
+        templates,
+        maps,
+        *,
+        level=1e-2,
+        coarse="parent",
+        fine="parent",
+        deep=3e-4,
+        theta=0.0,
+        coarse_options=None,
+        **options,
+    ):
+        if coarse not in ("parent", "coarsest", "warm") or fine not in (
+            "parent",
+            "warm",
+            "deep",
+            "auto",
+        ):
+            raise ValueError(f"unknown starts coarse={coarse!r}, fine={fine!r}")
+        self.templates, self.maps = list(templates), list(maps)
+        if len(self.maps) != len(self.templates):
+            raise ValueError("one map per coarse mesh is needed")
+        self.level, self.coarse, self.fine, self.theta = level, coarse, fine, theta
+        self.deep = deep
+        self.coarse_options = dict(coarse_options or {})
+        self.options = options
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the states of the previous steps."""
+        self.states = [None] * (len(self.templates) + 1)
+
+    def _own(self, i: int) -> bool:
+        """Whether level ``i`` starts from its own previous step."""
+        if self.states[i] is None:
+            return False
+        if i == len(self.templates):
+            return self.fine == "warm"
+        return self.coarse == "warm" or (self.coarse == "coarsest" and i == 0)
+
+    def solve(self, problem: ProjectionProblem, warm=None, **options) -> ProjectionSolution:
+        """Solve the fine ``problem`` (the next step of the run).
+
+        Parameters
+        ----------
+        problem : ProjectionProblem
+            The fine problem (its ``M``, operators and ``k`` those of every step).
+        warm : ProjectionSolution or dict, optional
+            The fine level's previous state (default: the one this solver kept).
+        **options
+            Passed to :func:`femsand.solvers.ipm.solve_ipm` on the fine level, besides
+            those given at construction.
+
+        Returns
+        -------
+        ProjectionSolution
+            As :func:`solve_nested` (``nested_iterations`` of the levels solved, coarsest
+            first, and ``nested_cost``); ``residuals["nested_start"]`` is ``"warm"``
+            where the fine level started from its own previous step, ``"nested"``
+            otherwise.
+        """
+        from femsand.solvers.ipm import solve_ipm, warm_point
+
+        opts = {**self.options, **options}
+        nf = len(self.templates)
+        if warm is not None:
+            self.states[nf] = warm_state(warm)
+        fine_state = self.states[nf]
+        if (
+            self.fine in ("deep", "auto")
+            and fine_state
+            and opts.get("warm_start", "iterate") == "iterate"
+        ):
+            keys = ("warm_kappa", "warm_shift", "warm_shift_max")
+            wp = warm_point(problem, fine_state, **{k: opts[k] for k in keys if k in opts})
+            if wp is not None and (
+                (wp[0] == "iterate" and wp[1] <= self.deep)
+                or (wp[0] == "shift" and self.fine == "auto")
+            ):
+                sol = solve_ipm(problem, **{**opts, "start": wp[2:], "warm": fine_state})
+                self.states[nf] = sol.state
+                sol.residuals.update(
+                    nested_iterations=[sol.iterations],
+                    nested_cost=float(sol.iterations),
+                    nested_start="warm",
+                )
+                return sol
+        chain = galerkin_chain(problem, self.templates, self.maps)
+        lo = nf
+        while lo > 0 and not self._own(lo):
+            lo -= 1
+        L = self.level
+        start, its, cost = None, [], 0.0
+        for i in range(lo, nf + 1):
+            p = chain[i]
+            if start is not None:
+                start = _into_cones(p, start)
+            if start is not None and self.theta > 0:
+                start = centred(p, start, self.theta)
+            prev = self.states[i]
+            if prev and start is None and i < nf and not self._own(i):
+                prev = {"cache": prev.get("cache")}  # the pattern only: a cold start
+            if i == nf:
+                sol = solve_ipm(p, **{**opts, "start": start, "warm": prev})
+                self.states[i] = sol.state
+                its.append(sol.iterations)
+                cost += sol.iterations
+                break
+            if self.coarse == "warm" or (self.coarse == "coarsest" and i == 0):
+                # solved to the end: its deeper iterates start its next step
+                extra = dict(warm_levels=(L, 1e-3, 3e-4))
+            else:
+                # stopped at the iterate handed on (the first with gap and residuals <= L)
+                extra = dict(warm_levels=(L,), tol=L, gap_factor=1.0)
+            sol = solve_ipm(p, start=start, warm=prev, **extra, **self.coarse_options)
+            st = sol.state
+            self.states[i] = st
+            hist = st["history"]
+            n = next((j for j in range(1, len(hist)) if max(hist[j]) <= L), len(hist) - 1)
+            its.append(n)
+            cost += n * p.ntri / problem.ntri
+            if "warm_x" in st:
+                xh, zh = st["warm_x"][0], st["warm_z"][0]
+            else:  # started below the level: no iterate was stored
+                xh, zh = st["x"], st["z"].T
+            start = prolong_iterate(chain[i + 1], self.maps[i], xh, zh)
+        how = "nested" if start is not None else "warm"
+        sol.residuals.update(nested_iterations=its, nested_cost=float(cost), nested_start=how)
+        return sol
+
+
+def _into_cones(problem: ProjectionProblem, start):
+    """A carried start with ``s`` pushed into the cones where it is not strictly inside,
+    as the cold start does (Dirichlet data that are not linear along the coarse edges
+    give a child a slope its parent does not have); ``s = h - A x`` elsewhere."""
+    x, s, z = start
+    out = s[0] <= np.hypot(s[1], s[2])
+    if out.any():
+        s = s.copy()
+        s[0, out] = np.hypot(s[1, out], s[2, out]) + 0.5 * problem.area[out] * problem.k[out]
+    return x, s, z
