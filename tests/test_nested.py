@@ -153,3 +153,63 @@ def test_solve_nested_gives_the_cold_answer():
 
     assert objective(nested.x) == pytest.approx(objective(cold.x), rel=1e-8)
     assert np.max(np.abs(nested.x - cold.x)) <= 1e-6 * np.max(np.abs(cold.x))
+
+
+@pytest.mark.parametrize(
+    "open_, support",
+    [
+        (lambda x, y: y > 1 - 1e-9, 0.0),  # the walled bin, open at the top
+        ([], 0.0),  # a closed box: walls only
+        (lambda x, y: y > 1 - 1e-9, lambda x, y: 0.1 * x * x),  # curved Dirichlet data
+    ],
+)
+def test_model_nested_start_gives_the_ordinary_answer(open_, support, monkeypatch):
+    from femsand.solvers import nested as nested_mod
+
+    mesh = MeshTri.init_tensor(np.linspace(0.0, 2.0, 15), np.linspace(0.0, 1.0, 8))
+    base = fs.Domain(mesh, open=open_, wall="rest" if open_ else "all")
+    dom = base.refined(2)
+    assert dom.parent.parent is base and base.parent is None
+    kw = dict(
+        k=0.8,
+        support=support,
+        source=fs.DiskSource((0.6, 0.4), 0.15, 1.0),
+        solver="ipm",
+        region="whole",
+    )
+    plain = fs.VariationalModel(dom, **kw).run(0.6, 0.1)
+    seen = []
+    orig = nested_mod.NestedSolver.solve
+
+    def recording(self, problem, warm=None, **options):
+        sol = orig(self, problem, warm, **options)
+        seen.append((sol.iterations, sol.residuals["nested_start"], sol.residuals))
+        return sol
+
+    monkeypatch.setattr(nested_mod.NestedSolver, "solve", recording)
+    res = fs.VariationalModel(dom, start="nested", **kw).run(0.6, 0.1)
+    # every step went through the chain, the first one (no previous step) nested
+    assert len(seen) == 6 and seen[0][1] == "nested"
+    for its, how, r in seen:
+        if how == "nested":
+            assert len(r["nested_iterations"]) == 3 and r["nested_iterations"][-1] == its
+            # the coarse levels stop at the iterate they hand on (level 1e-2)
+            assert all(0 < n <= 40 for n in r["nested_iterations"][:-1])
+        assert r["gap"] <= 1e-11
+    # the run counts the fine iterations
+    assert list(res.iterations) == [its for its, _, _ in seen]
+    # the same answer to solver accuracy (the error in h behaves like the root of the gap)
+    scale = np.max(np.abs(plain.h))
+    assert np.max(np.abs(res.h - plain.h)) <= 1e-6 * scale
+    assert res.volume[-1] == pytest.approx(plain.volume[-1], rel=1e-9)
+
+
+def test_model_nested_start_needs_a_refined_domain_and_the_ipm():
+    mesh = MeshTri.init_tensor(np.linspace(0.0, 2.0, 5), np.linspace(0.0, 1.0, 3))
+    dom = fs.Domain(mesh, open=lambda x, y: y > 1 - 1e-9)
+    with pytest.raises(fs.InputError, match="refined"):
+        fs.VariationalModel(dom, start="nested", solver="ipm")
+    with pytest.raises(fs.InputError, match="needs solver 'ipm'"):
+        fs.VariationalModel(dom.refined(), start="nested", solver="clarabel")
+    with pytest.raises(fs.InputError, match="start must be"):
+        fs.VariationalModel(dom, start="cold")

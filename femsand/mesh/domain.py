@@ -76,6 +76,15 @@ class Domain:
         If a group name is unknown, or a boundary facet ends up in neither part or
         in both.
 
+    Attributes
+    ----------
+    parent : Domain or None
+        The domain this one was made from by one uniform refinement
+        (:meth:`refined`; a chain for several), None for any other domain.  Each
+        triangle of the parent is split into four of this mesh, so P1 functions on the
+        parent are P1 functions here: the variational model's ``start="nested"``
+        solves on the chain.
+
     Notes
     -----
     A node shared by an open and a wall facet is a Dirichlet node: the open part wins.
@@ -160,6 +169,7 @@ class Domain:
         self.groups: dict[str, np.ndarray] = {
             k: v for k, v in groups.items() if not k.startswith("femsand:")
         }
+        self.parent: Domain | None = None
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -356,6 +366,9 @@ class Domain:
         Returns
         -------
         Domain
+            Its :attr:`parent` is the domain refined ``times - 1`` times (whose parent
+            is the one refined ``times - 2`` times, ..., down to this one); with
+            ``times=0`` a copy with this domain's parent.
 
         Raises
         ------
@@ -370,15 +383,22 @@ class Domain:
         >>> fine = dom.refined(2)
         >>> fine.ntriangles, fine.nnodes, fine.open_facets.size, fine.area
         (32, 25, 4, 1.0)
+        >>> fine.parent.ntriangles, fine.parent.parent is dom
+        (8, True)
         """
         if int(times) != times or times < 0:
             raise InputError(f"refined(times) needs a non-negative integer, got {times!r}")
-        groups = dict(self.groups)
-        groups[_OPEN_KEY], groups[_WALL_KEY] = self.open_facets, self.wall_facets
-        mesh = MeshTri(self.mesh.p, self.mesh.t, _boundaries=groups)
-        for _ in range(int(times)):
-            mesh = mesh.refined()
-        return Domain(mesh, open=_OPEN_KEY, wall=_WALL_KEY)
+        dom = self
+        for _ in range(max(int(times), 1)):
+            groups = dict(dom.groups)
+            groups[_OPEN_KEY], groups[_WALL_KEY] = dom.open_facets, dom.wall_facets
+            mesh = MeshTri(dom.mesh.p, dom.mesh.t, _boundaries=groups)
+            if times:
+                mesh = mesh.refined()
+            child = Domain(mesh, open=_OPEN_KEY, wall=_WALL_KEY)
+            child.parent = dom if times else self.parent
+            dom = child
+        return dom
 
     @property
     def open_nodes(self) -> np.ndarray:

@@ -38,6 +38,7 @@ from femsand.solvers.al import solve_al
 from femsand.solvers.alg2 import solve_alg2
 from femsand.solvers.clarabel import solve_clarabel
 from femsand.solvers.ipm import solve_ipm
+from femsand.solvers.nested import NestedSolver, nested_map
 from femsand.solvers.newton import cholmod_available
 from femsand.solvers.projection import ProjectionProblem, ProjectionSolution
 
@@ -183,6 +184,27 @@ class VariationalModel(EngineModel):
         fails (:mod:`femsand.models.region`); it takes the whole mesh when the region
         would cover more than half of it and for the first step after an event.
         ``"whole"`` solves every step on the whole mesh.
+    start : {"warm", "nested"}
+        How the interior point (``solver="ipm"``) starts the steps solved on the whole
+        mesh.  ``"warm"``: from the previous step (its stored iterates or its shifted
+        solution, :func:`~femsand.solvers.ipm.solve_ipm`'s ``warm_start="iterate"``).
+        ``"nested"``, for a domain made by :meth:`Domain.refined` (it needs the chain
+        of :attr:`Domain.parent`): from the step's Galerkin coarse problems on the
+        coarser meshes of the chain, the coarsest from its cold start, each finer one
+        from the coarser iterate at relative gap and residuals 1e-2
+        (:class:`femsand.solvers.nested.NestedSolver`, the chain built once per
+        configuration); where the previous step's shifted solution or its iterate at
+        level 3e-4 passes the warm-start tests, that start is taken instead (it was
+        measured better there: the open disc, the late steps of the walled bin).
+        Measured on 20-step walled-bin runs from a 1k-triangle mesh refined 1-3 times
+        (benchmarks/bench_ipm_nested.py, mean (max) iterations per step at 4k / 16k /
+        65k triangles): ``"warm"`` 15.2 (21) / 21.8 (29) / 30.0 (46), ``"nested"``
+        15.8 (21) / 17.7 (25) / 19.2 (25), and with ``solver_options={"centrality":
+        2}`` 15.3 (21) / 19.4 (27) / 27.7 (42) against 13.4 (17) / 15.1 (21) / 16.4
+        (24); the coarse levels add about 10 % of the fine work.  On the open disc
+        both start from the shifted solution.  Steps on an active region
+        (``region="auto"``) and supports steeper than ``k`` keep the warm start; a
+        nested start that does not converge is retried from it.
 
     Raises
     ------
@@ -214,6 +236,7 @@ class VariationalModel(EngineModel):
         solver_options: dict | None = None,
         mass: str = "lumped",
         region: str = "auto",
+        start: str = "warm",
     ):
         if not isinstance(domain, Domain):
             raise InputError(f"domain must be a femsand.Domain, got {type(domain).__name__}")
@@ -225,7 +248,9 @@ class VariationalModel(EngineModel):
             raise InputError(f"mass must be 'lumped' or 'consistent', got {mass!r}")
         if region not in ("auto", "whole"):
             raise InputError(f"region must be 'auto' or 'whole', got {region!r}")
-        self.mass, self.region = mass, region
+        if start not in ("warm", "nested"):
+            raise InputError(f"start must be 'warm' or 'nested', got {start!r}")
+        self.mass, self.region, self.start = mass, region, start
         self.space: P1Space = p1_space(domain.mesh)
         S = self.space
         self._volumes = S.node_volumes()  # lumped mass, also the area a region seed covers
@@ -234,6 +259,8 @@ class VariationalModel(EngineModel):
         self.solver = auto_solver(domain.nnodes) if solver == "auto" else solver
         self.tol = tol if tol is not None else DEFAULT_TOL[self.solver]
         self.solver_options = dict(solver_options or {})
+        if start == "nested" and self.solver != "ipm":
+            raise InputError(f"start='nested' needs solver 'ipm', not {self.solver!r}")
         k = triangle_field(k, S, "k (tangent of the angle of repose)")
         self.initial_configuration = Configuration(domain, k, as_source(source))
         self.configure(self.initial_configuration)
@@ -316,6 +343,56 @@ class VariationalModel(EngineModel):
             self._bare = old & self.steep.eligible
             self._absorbed = np.zeros(n)
             self._transit = np.zeros(n)
+        self._nested = None
+        if self.start == "nested" and self.steep is None:
+            self._nested = self._nested_solver(cfg)
+
+    def _nested_solver(self, cfg: Configuration) -> NestedSolver:
+        """The interior point of the whole-mesh steps on the chain of ``cfg.domain``'s
+        parents (built once per configuration: their P1 operators, free nodes, the
+        support at their nodes and the maps between them)."""
+        chain, d = [], cfg.domain.parent
+        while d is not None:
+            chain.append(d)
+            d = d.parent
+        if not chain:
+            raise InputError(
+                "start='nested' needs a domain made by Domain.refined() (its parent chain)"
+            )
+        chain.reverse()
+        meshes = [d.mesh for d in chain] + [cfg.domain.mesh]
+        frees = [np.setdiff1d(np.arange(d.nnodes), d.open_nodes) for d in chain] + [self.free]
+        templates, h0s = [], []
+        for d, free in zip(chain, frees):
+            nc = d.nnodes
+            # uniform refinement keeps the coarse vertices first, in their order
+            if not np.array_equal(d.mesh.p, self.space.mesh.p[:, :nc]):
+                raise InputError("the domain's parent chain is not its uniform coarsening")
+            S = p1_space(d.mesh)
+            h0 = self.h0[:nc]
+            fixed = d.open_nodes
+            Gx, Gy = S.Gx.tocsc(), S.Gy.tocsc()
+            templates.append(
+                ProjectionProblem(
+                    M=sp.diags(S.node_volumes()[free]).tocsr(),
+                    b=np.zeros(free.size),
+                    Gx=Gx[:, free].tocsr(),
+                    Gy=Gy[:, free].tocsr(),
+                    c=np.column_stack((Gx[:, fixed] @ h0[fixed], Gy[:, fixed] @ h0[fixed])),
+                    area=S.area,
+                    k=np.ones(S.area.size),
+                    coords=S.mesh.p[:, free].T,
+                )
+            )
+            h0s.append(h0)
+        try:
+            maps = [
+                nested_map(meshes[i], meshes[i + 1], frees[i], frees[i + 1], h0s[i])
+                for i in range(len(chain))
+            ]
+        except ValueError as exc:
+            raise InputError(f"the domain's parent chain is not nested: {exc}") from exc
+        return NestedSolver(templates, maps, fine="auto")
 
     def load(self, t0: float, t1: float | None = None) -> np.ndarray:
         """Nodal source load ``F_i = int w phi_i``: at ``t0``, or its mean over
@@ -392,7 +469,14 @@ class VariationalModel(EngineModel):
         warm = dict(warm or {})
         if warm.get("x") is None or np.shape(warm["x"]) != (f.size,):
             warm["x"] = h[f]
-        sol = self._solve(problem, warm)
+        sol = None
+        if self._nested is not None:
+            try:
+                sol = self._nested.solve(problem, warm, tol=self.tol, **self.solver_options)
+            except ConvergenceError:
+                sol = None  # the run's own warm start below
+        if sol is None:
+            sol = self._solve(problem, warm)
         h_new = h.copy()
         h_new[f] = sol.x
         h_new[d] = self.h0[d]
@@ -511,6 +595,8 @@ class VariationalModel(EngineModel):
     def begin_run(self) -> None:
         """Forget the warm start and the active region an earlier run left."""
         self._warm = None
+        if self._nested is not None:
+            self._nested.reset()
         self._seed = np.zeros(self.space.nnodes, dtype=bool)
         self._halo = 1.0
         self._rate = None
