@@ -28,10 +28,32 @@ blocking cones of a step from the converged edge of the flowing region, in fine 
 sizes, how far the median blocking cone travels from the source during the solve and
 the share of the blocking-cone records on that edge.
 
+``--variants``: every step of the run solved in turn, each level's state kept between
+the steps (:class:`femsand.solvers.nested.NestedSolver`, level 1e-2; :data:`VARIANTS`):
+
+* ``r``: the recursive start above (coarsest cold, each finer level from the coarser
+  iterate), the coarse levels stopped at the iterate they hand on;
+* ``r0w``: the coarsest level from its own previous step; ``w``: every coarse level from
+  its own previous step (after the first step only the finest coarse level is solved);
+* ``rc``: ``r`` with the carried start made central (``theta=1``);
+* ``rd``: the fine level from its own previous step where that is a stored iterate of
+  level 3e-4 or below; ``ra``: also where that is the shifted previous solution or where
+  the carried start's relative dual residual exceeds 0.5 (``fine="auto"``, the model's
+  ``start="nested"``);
+* ``rg``, ``rag``: ``r``, ``ra`` with 2 centrality correctors on the fine level;
+  ``wg``: the run's warm start with them (its first step from the chain).
+
+Printed per variant: fine iterations per step (mean, max, every step), the cost-weighted
+total and the seconds of the variant's 20 solves; ``run``: the run's warm start as
+captured.  ``--case disc``: the open disc of ``bench_conic.py`` instead (point source,
+k = 1, 20 steps to t = pi 0.9^3 / 3).
+
 1 BLAS thread.  Usage::
 
     python benchmarks/bench_ipm_nested.py                       # 16k, 65k
     python benchmarks/bench_ipm_nested.py --sizes 4k,16k --at 2,5 --steps 5
+    python benchmarks/bench_ipm_nested.py --sizes 4k,16k,65k --at none --full 0 \
+        --variants r,ra,rag --case disc
 """
 
 from __future__ import annotations
@@ -65,9 +87,6 @@ VARIANTS = {
     "rg": dict(coarse="parent", centrality=2),
     "rd": dict(coarse="parent", fine="deep"),
     "rd1": dict(coarse="parent", fine="deep", deep=1e-3),
-    "r0wd": dict(coarse="coarsest", fine="deep"),
-    "rd1g": dict(coarse="parent", fine="deep", deep=1e-3, centrality=2),
-    "rdg": dict(coarse="parent", fine="deep", centrality=2),
     "rgg": dict(coarse="parent", centrality=2, coarse_options=dict(centrality=2)),
     "rg3": dict(coarse="parent", centrality=3),
     "wg": dict(fine="warm", centrality=2),

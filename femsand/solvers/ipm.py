@@ -237,6 +237,7 @@ def solve_ipm(
     warm_shift: float = 1e-2,
     warm_shift_max: float = 0.1,
     start: tuple | None = None,
+    stop_at: float | None = None,
     verbose: bool = False,
 ) -> ProjectionSolution:
     """Solve the projection step with a structure-exploiting primal-dual interior-point method.
@@ -324,6 +325,13 @@ def solve_ipm(
         :func:`femsand.solvers.nested.prolong_iterate`); it replaces the start
         ``warm_start`` would choose (``warm`` still lends its factorisation pattern).
         ``residuals["warm_start"]`` is then ``"given"``.
+    stop_at : float, optional
+        Stop (``residuals["status"]`` ``"level"``, no error) at the first iterate after
+        the start whose relative gap and residuals are all below ``stop_at``: the
+        iterate :func:`femsand.solvers.nested.prolong_iterate` carries to a finer mesh.
+        The iterates up to it are those of the full solve (a ``tol`` of ``stop_at``
+        would not do: the steps turn to pure centring once the gap is below
+        ``gap_factor * tol``).
     factorization : {"auto", "cholmod", "cvxopt", "sksparse", "superlu"}, optional
         Sparse factorisation of H.  "auto" takes CHOLMOD when available.
     step_fraction : float, optional
@@ -482,6 +490,9 @@ def solve_ipm(
         if pres <= tol and dres <= tol and gap_rel <= gap_factor * tol:
             status = "solved"
             break
+        if stop_at is not None and iters > 0 and max(pres, dres, gap_rel) <= stop_at:
+            status = "level"
+            break
         if not (np.isfinite(pres) and np.isfinite(dres) and np.isfinite(gap_rel)):
             status = "numerical breakdown (non-finite residuals)"
             break
@@ -589,7 +600,7 @@ def solve_ipm(
     }
     if np.all(np.isfinite(x)) and np.all(np.isfinite(lam_out)):
         residuals.update(kkt_residuals(problem, x, lam_out))
-    if status != "solved":
+    if status not in ("solved", "level"):
         worst = float(max(pres, dres, gap_rel))
         raise ConvergenceError(
             f"interior-point method stopped ({status}) after {iters} iterations: primal "

@@ -297,6 +297,24 @@ class NestedSolver:
     """The projection problems of a run on the finest of nested meshes, each solved from
     the coarse levels' iterates, with every level's state kept between the steps.
 
+    Each step's fine problem is restricted to the coarser meshes (:func:`galerkin_chain`);
+    the coarse levels are solved up to their first iterate at relative gap and residuals
+    ``level`` (``solve_ipm(stop_at=level)``: the iterates are those of a full solve), each
+    handed on to the next finer one (:func:`prolong_iterate`, ``s`` pushed into the cones
+    where the Dirichlet data make it leave them).  Measured on 20-step runs
+    (benchmarks/bench_ipm_nested.py, nested meshes from 1k triangles, mean fine
+    iterations per step at 4k / 16k / 65k triangles; the run's own warm start: walled bin
+    15.2 / 21.8 / 30.0, open disc 10.8 / 12.3 / 12.5):
+
+    * ``coarse="parent"``, ``fine="parent"`` (as :func:`solve_nested`): bin 16.1 / 19.6 /
+      20.4, disc 16.6 / 23.3 / 23.5 (the disc's point load leaves the carried start a
+      relative dual residual of 0.8-0.9, against 0.2-0.35 on the bin);
+    * ``coarse="warm"`` (every coarse level from its own previous step, so that only the
+      finest coarse level is solved after the first step): bin 17.5 / 20.1 / 23.3;
+      ``coarse="coarsest"``: 17.5 / 19.9 / 19.7;
+    * ``theta=1`` (the carried start made central): bin 19.8 / 31.5 / 45.3;
+    * ``fine="auto"``: bin 15.8 / 17.7 / 19.2, disc: see the results file.
+
     Parameters
     ----------
     templates : sequence of ProjectionProblem
@@ -307,14 +325,25 @@ class NestedSolver:
         Level of the iterate a coarse level hands on (:func:`solve_nested`).
     coarse : {"parent", "coarsest", "warm"}, optional
         How the coarse levels start: ``"parent"``: the coarsest cold, each other one from
-        the coarser iterate (:func:`solve_nested`); ``"coarsest"``: the same, the coarsest
-        from its own previous step (the run's warm start); ``"warm"``: every coarse level
-        from its own previous step, so that after the first step only the finest coarse
-        level is solved.
-    fine : {"parent", "warm"}, optional
-        The fine level from the coarse iterate or its own previous step.
+        the coarser iterate; ``"coarsest"``: the same, the coarsest from its own previous
+        step (the run's warm start, :func:`~femsand.solvers.ipm.solve_ipm`'s
+        ``warm_start="iterate"``); ``"warm"``: every coarse level from its own previous
+        step.  A level started from its own previous step is solved to the end (its
+        deeper iterates start its next step).
+    fine : {"parent", "warm", "deep", "auto"}, optional
+        How the fine level starts: ``"parent"``: from the coarse iterate; ``"warm"``: from
+        its own previous step; ``"deep"``: from its own previous step where that start is
+        a stored iterate of level ``deep`` or below, else from the coarse iterate;
+        ``"auto"``: as ``"deep"``, and also from its own previous step where that is the
+        previous solution shifted into the cones, or where the carried start's relative
+        dual residual exceeds ``max_dres`` (then the chain is not solved again until the
+        own start fails its tests).
+    deep, max_dres : float, optional
+        Thresholds of ``fine="deep"`` and ``"auto"``.
     theta : float, optional
         The carried starts are made central to ``theta`` (:func:`centred`; 0: as carried).
+    coarse_options : dict, optional
+        Passed to :func:`femsand.solvers.ipm.solve_ipm` on the coarse levels.
     **options
         Passed to :func:`femsand.solvers.ipm.solve_ipm` on the fine level.
     """
@@ -328,6 +357,7 @@ class NestedSolver:
         coarse="parent",
         fine="parent",
         deep=3e-4,
+        max_dres=0.5,
         theta=0.0,
         coarse_options=None,
         **options,
@@ -343,7 +373,7 @@ class NestedSolver:
         if len(self.maps) != len(self.templates):
             raise ValueError("one map per coarse mesh is needed")
         self.level, self.coarse, self.fine, self.theta = level, coarse, fine, theta
-        self.deep = deep
+        self.deep, self.max_dres = deep, max_dres
         self.coarse_options = dict(coarse_options or {})
         self.options = options
         self.reset()
@@ -351,6 +381,7 @@ class NestedSolver:
     def reset(self) -> None:
         """Forget the states of the previous steps."""
         self.states = [None] * (len(self.templates) + 1)
+        self._carried_dres = 0.0
 
     def _own(self, i: int) -> bool:
         """Whether level ``i`` starts from its own previous step."""
@@ -397,7 +428,9 @@ class NestedSolver:
             wp = warm_point(problem, fine_state, **{k: opts[k] for k in keys if k in opts})
             if wp is not None and (
                 (wp[0] == "iterate" and wp[1] <= self.deep)
-                or (wp[0] == "shift" and self.fine == "auto")
+                or (
+                    self.fine == "auto" and (wp[0] == "shift" or self._carried_dres > self.max_dres)
+                )
             ):
                 sol = solve_ipm(problem, **{**opts, "start": wp[2:], "warm": fine_state})
                 self.states[nf] = sol.state
@@ -417,6 +450,10 @@ class NestedSolver:
             p = chain[i]
             if start is not None:
                 start = _into_cones(p, start)
+            if i == nf and start is not None and self.fine == "auto":
+                self._carried_dres = _dual_residual(p, start)
+                if self._carried_dres > self.max_dres:
+                    start = None  # the fine level's own warm start (or the cold one)
             if start is not None and self.theta > 0:
                 start = centred(p, start, self.theta)
             prev = self.states[i]
@@ -433,7 +470,7 @@ class NestedSolver:
                 extra = dict(warm_levels=(L, 1e-3, 3e-4))
             else:
                 # stopped at the iterate handed on (the first with gap and residuals <= L)
-                extra = dict(warm_levels=(L,), tol=L, gap_factor=1.0)
+                extra = dict(warm_levels=(L,), stop_at=L)
             sol = solve_ipm(p, start=start, warm=prev, **extra, **self.coarse_options)
             st = sol.state
             self.states[i] = st
@@ -449,6 +486,16 @@ class NestedSolver:
         how = "nested" if start is not None else "warm"
         sol.residuals.update(nested_iterations=its, nested_cost=float(cost), nested_start=how)
         return sol
+
+
+def _dual_residual(problem: ProjectionProblem, start) -> float:
+    """Relative dual residual ``|M x - b + A^T z| / max(|b|, |M x|)`` of a start."""
+    from femsand.solvers.cones import ConeMap
+
+    x, _, z = start
+    Mx = problem.M @ x
+    r = Mx - problem.b + ConeMap(problem).transpose(z)
+    return float(np.linalg.norm(r) / max(np.linalg.norm(problem.b), np.linalg.norm(Mx), 1e-300))
 
 
 def _into_cones(problem: ProjectionProblem, start):
