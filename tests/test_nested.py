@@ -213,3 +213,16 @@ def test_model_nested_start_needs_a_refined_domain_and_the_ipm():
         fs.VariationalModel(dom.refined(), start="nested", solver="clarabel")
     with pytest.raises(fs.InputError, match="start must be"):
         fs.VariationalModel(dom, start="cold")
+
+
+def test_stop_at_gives_the_iterate_of_the_full_solve(nested_bin):
+    *_, pf = nested_bin
+    full = solve_ipm(pf, warm_levels=(1e-2,))
+    part = solve_ipm(pf, warm_levels=(1e-2,), stop_at=1e-2)
+    assert part.residuals["status"] == "level"
+    hist = full.state["history"]
+    first = next(j for j in range(1, len(hist)) if max(hist[j]) <= 1e-2)
+    assert part.iterations == first < full.iterations
+    assert part.state["history"] == hist[: first + 1]
+    assert np.array_equal(part.x, full.state["warm_x"][0])
+    assert np.array_equal(part.state["warm_z"][0], full.state["warm_z"][0])

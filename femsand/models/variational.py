@@ -188,21 +188,22 @@ class VariationalModel(EngineModel):
         How the interior point (``solver="ipm"``) starts the steps solved on the whole
         mesh.  ``"warm"``: from the previous step (its stored iterates or its shifted
         solution, :func:`~femsand.solvers.ipm.solve_ipm`'s ``warm_start="iterate"``).
-        ``"nested"``, for a domain made by :meth:`Domain.refined` (it needs the chain
-        of :attr:`Domain.parent`): from the step's Galerkin coarse problems on the
-        coarser meshes of the chain, the coarsest from its cold start, each finer one
-        from the coarser iterate at relative gap and residuals 1e-2
-        (:class:`femsand.solvers.nested.NestedSolver`, the chain built once per
-        configuration); where the previous step's shifted solution or its iterate at
-        level 3e-4 passes the warm-start tests, that start is taken instead (it was
-        measured better there: the open disc, the late steps of the walled bin).
-        Measured on 20-step walled-bin runs from a 1k-triangle mesh refined 1-3 times
-        (benchmarks/bench_ipm_nested.py, mean (max) iterations per step at 4k / 16k /
-        65k triangles): ``"warm"`` 15.2 (21) / 21.8 (29) / 30.0 (46), ``"nested"``
-        15.8 (21) / 17.7 (25) / 19.2 (25), and with ``solver_options={"centrality":
-        2}`` 15.3 (21) / 19.4 (27) / 27.7 (42) against 13.4 (17) / 15.1 (21) / 16.4
-        (24); the coarse levels add about 10 % of the fine work.  On the open disc
-        both start from the shifted solution.  Steps on an active region
+        ``"nested"``, for a domain made by :meth:`Domain.refined` (the chain of
+        :attr:`Domain.parent`): from the step's Galerkin coarse problems on the coarser
+        meshes of the chain, the coarsest from its cold start, each finer one from the
+        coarser iterate at relative gap and residuals 1e-2
+        (:class:`femsand.solvers.nested.NestedSolver` with ``fine="auto"``, the chain
+        built once per configuration), unless the step's own warm start is the shifted
+        previous solution or a stored iterate of level 3e-4 or below, or the carried
+        start's relative dual residual exceeds 0.5: then the warm start.  Measured on
+        20-step runs from a 1k-triangle mesh refined 1-4 times
+        (benchmarks/bench_ipm_nested.py), mean (max) iterations per step at 4k / 16k /
+        65k / 262k triangles: walled bin ``"warm"`` 15.2 (21) / 21.8 (29) / 30.0 (46) /
+        52.2 (72), ``"nested"`` 15.8 (21) / 17.7 (25) / 19.2 (25) / 25.1 (37) (with
+        ``solver_options={"centrality": 2}``: 13.1 (18) / 18.2 (25) / 26.6 (43) /
+        45.7 (68) against 13.4 (17) / 15.1 (21) / 16.4 (24) / 22.6 (33)); the coarse levels
+        add about a tenth of the fine work.  Open disc: the same as ``"warm"`` (its
+        point load makes the carried start poor).  Steps on an active region
         (``region="auto"``) and supports steeper than ``k`` keep the warm start; a
         nested start that does not converge is retried from it.
 
@@ -261,6 +262,10 @@ class VariationalModel(EngineModel):
         self.solver_options = dict(solver_options or {})
         if start == "nested" and self.solver != "ipm":
             raise InputError(f"start='nested' needs solver 'ipm', not {self.solver!r}")
+        if start == "nested" and domain.parent is None:
+            raise InputError(
+                "start='nested' needs a domain made by Domain.refined() (its parent chain)"
+            )
         k = triangle_field(k, S, "k (tangent of the angle of repose)")
         self.initial_configuration = Configuration(domain, k, as_source(source))
         self.configure(self.initial_configuration)
@@ -347,18 +352,17 @@ class VariationalModel(EngineModel):
         if self.start == "nested" and self.steep is None:
             self._nested = self._nested_solver(cfg)
 
-    def _nested_solver(self, cfg: Configuration) -> NestedSolver:
+    def _nested_solver(self, cfg: Configuration) -> NestedSolver | None:
         """The interior point of the whole-mesh steps on the chain of ``cfg.domain``'s
         parents (built once per configuration: their P1 operators, free nodes, the
-        support at their nodes and the maps between them)."""
+        support at their nodes and the maps between them); None for a domain without
+        a parent (a configuration's domain made otherwise: the warm start)."""
         chain, d = [], cfg.domain.parent
         while d is not None:
             chain.append(d)
             d = d.parent
         if not chain:
-            raise InputError(
-                "start='nested' needs a domain made by Domain.refined() (its parent chain)"
-            )
+            return None
         chain.reverse()
         meshes = [d.mesh for d in chain] + [cfg.domain.mesh]
         frees = [np.setdiff1d(np.arange(d.nnodes), d.open_nodes) for d in chain] + [self.free]
