@@ -83,7 +83,6 @@ VARIANTS = {
     "rc": dict(coarse="parent", theta=1.0),
     "r0w": dict(coarse="coarsest"),
     "w": dict(coarse="warm"),
-    "wc": dict(coarse="warm", theta=1.0),
     "rg": dict(coarse="parent", centrality=2),
     "rd": dict(coarse="parent", fine="deep"),
     "rd1": dict(coarse="parent", fine="deep", deep=1e-3),
@@ -265,6 +264,7 @@ def nested_solves(problem_f, models, maps, level: int, hmesh: float):
 def run_variants(problems, iters, models, maps, level: int, variants, t0: float) -> None:
     """Every step of the run solved in turn from each start of ``variants``
     (:data:`VARIANTS`): fine iterations and cost per step, mean and max."""
+    from femsand.errors import ConvergenceError
     from femsand.solvers.nested import NestedSolver
 
     templates = [m.problem for m in models[:level]]
@@ -275,7 +275,13 @@ def run_variants(problems, iters, models, maps, level: int, variants, t0: float)
         fine[v], cost[v] = [], []
         tv = time.perf_counter()
         for p in problems:
-            sol = ns.solve(p)
+            try:
+                sol = ns.solve(p)
+            except ConvergenceError as exc:  # printed as -1, and the variant stops
+                print(f"{'':7s} {v:>4s}: step {len(fine[v]) + 1}: {exc}", flush=True)
+                fine[v].append(-1)
+                cost[v].append(np.nan)
+                break
             fine[v].append(sol.iterations)
             cost[v].append(sol.residuals["nested_cost"])
         print(
@@ -284,7 +290,7 @@ def run_variants(problems, iters, models, maps, level: int, variants, t0: float)
             f"(per step: {' '.join(map(str, fine[v]))}); {time.perf_counter() - tv:.0f} s",
             flush=True,
         )
-    if "r" in fine:
+    if "r" in fine and len(fine["r"]) == len(iters):
         best = np.minimum(fine["run"], fine["r"])
         print(
             f"{'':7s} the better of run and r at each step (known afterwards): mean "

@@ -303,17 +303,18 @@ class NestedSolver:
     handed on to the next finer one (:func:`prolong_iterate`, ``s`` pushed into the cones
     where the Dirichlet data make it leave them).  Measured on 20-step runs
     (benchmarks/bench_ipm_nested.py, nested meshes from 1k triangles, mean fine
-    iterations per step at 4k / 16k / 65k triangles; the run's own warm start: walled bin
-    15.2 / 21.8 / 30.0, open disc 10.8 / 12.3 / 12.5):
+    iterations per step at 4k / 16k / 65k / 262k triangles; the run's own warm start:
+    walled bin 15.2 / 21.8 / 30.0 / 52.2, open disc 10.8 / 12.3 / 12.5):
 
     * ``coarse="parent"``, ``fine="parent"`` (as :func:`solve_nested`): bin 16.1 / 19.6 /
-      20.4, disc 16.6 / 23.3 / 23.5 (the disc's point load leaves the carried start a
-      relative dual residual of 0.8-0.9, against 0.2-0.35 on the bin);
+      20.4 / 25.7, disc 16.6 / 23.3 / 23.5 (the disc's point load leaves the carried
+      start a relative dual residual of 0.8-0.9, against 0.2-0.35 on the bin);
     * ``coarse="warm"`` (every coarse level from its own previous step, so that only the
       finest coarse level is solved after the first step): bin 17.5 / 20.1 / 23.3;
       ``coarse="coarsest"``: 17.5 / 19.9 / 19.7;
     * ``theta=1`` (the carried start made central): bin 19.8 / 31.5 / 45.3;
-    * ``fine="auto"``: bin 15.8 / 17.7 / 19.2, disc: see the results file.
+    * ``fine="auto"``: bin 15.8 / 17.7 / 19.2 / 25.1, disc 10.8 / 12.3 / 12.5 (the warm
+      start's).
 
     Parameters
     ----------
