@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from femsand.solvers.projection import ProjectionProblem
+from femsand.solvers.projection import ProjectionProblem, ProjectionSolution, warm_state
 
 __all__ = [
     "NestedMap",
@@ -42,6 +42,8 @@ __all__ = [
     "prolong_iterate",
     "galerkin_chain",
     "solve_nested",
+    "centred",
+    "NestedSolver",
 ]
 
 
@@ -268,3 +270,242 @@ def solve_nested(problems, maps, *, level: float = 1e-2, dual: str = "smooth", *
     sol.residuals["nested_iterations"] = its
     sol.residuals["nested_cost"] = float(sum(n * p.ntri / T for n, p in zip(its, problems)))
     return sol
+
+
+def centred(problem: ProjectionProblem, start, theta: float):
+    """``start = (x, s, z)`` with ``z_0`` raised on every cone by one constant so that
+    the relative gap is at least ``theta`` times the relative dual residual (``z_0``
+    does not enter ``A^T z``: the residuals are unchanged, the cones more central)."""
+    from femsand.solvers.cones import ConeMap
+
+    x, s, z = start
+    if theta <= 0:
+        return x, s, z
+    Mx = problem.M @ x
+    r = Mx - problem.b + ConeMap(problem).transpose(z)
+    dres = np.linalg.norm(r) / max(np.linalg.norm(problem.b), np.linalg.norm(Mx), 1e-300)
+    denom = max(abs(float(x @ Mx)), abs(float(problem.b @ x)), 1e-300)
+    gap = float(np.vdot(s, z))
+    want = theta * dres * denom
+    if gap < want:
+        z = z.copy()
+        z[0] += (want - gap) / float(s[0].sum())
+    return x, s, z
+
+
+class NestedSolver:
+    """The projection problems of a run on the finest of nested meshes, each solved from
+    the coarse levels' iterates, with every level's state kept between the steps.
+
+    Each step's fine problem is restricted to the coarser meshes (:func:`galerkin_chain`);
+    the coarse levels are solved up to their first iterate at relative gap and residuals
+    ``level`` (``solve_ipm(stop_at=level)``: the iterates are those of a full solve), each
+    handed on to the next finer one (:func:`prolong_iterate`, ``s`` pushed into the cones
+    where the Dirichlet data make it leave them).  Measured on 20-step runs
+    (benchmarks/bench_ipm_nested.py, nested meshes from 1k triangles, mean fine
+    iterations per step at 4k / 16k / 65k / 262k triangles; the run's own warm start:
+    walled bin 15.2 / 21.8 / 30.0 / 52.2, open disc 10.8 / 12.3 / 12.5):
+
+    * ``coarse="parent"``, ``fine="parent"`` (as :func:`solve_nested`): bin 16.1 / 19.6 /
+      20.4 / 25.7, disc 16.6 / 23.3 / 23.5 (the disc's point load leaves the carried
+      start a relative dual residual of 0.8-0.9, against 0.2-0.35 on the bin);
+    * ``coarse="warm"`` (every coarse level from its own previous step, so that only the
+      finest coarse level is solved after the first step): bin 17.5 / 20.1 / 23.3;
+      ``coarse="coarsest"``: 17.5 / 19.9 / 19.7;
+    * ``theta=1`` (the carried start made central): bin 19.8 / 31.5 / 45.3;
+    * ``fine="auto"``: bin 15.8 / 17.7 / 19.2 / 25.1, disc 10.8 / 12.3 / 12.5 (the warm
+      start's).
+
+    Parameters
+    ----------
+    templates : sequence of ProjectionProblem
+        Problems of the coarser meshes, coarsest first (as :func:`galerkin_chain`).
+    maps : sequence of NestedMap
+        ``maps[i]`` from mesh ``i`` to mesh ``i + 1`` (the last one to the fine mesh).
+    level : float, optional
+        Level of the iterate a coarse level hands on (:func:`solve_nested`).
+    coarse : {"parent", "coarsest", "warm"}, optional
+        How the coarse levels start: ``"parent"``: the coarsest cold, each other one from
+        the coarser iterate; ``"coarsest"``: the same, the coarsest from its own previous
+        step (the run's warm start, :func:`~femsand.solvers.ipm.solve_ipm`'s
+        ``warm_start="iterate"``); ``"warm"``: every coarse level from its own previous
+        step.  A level started from its own previous step is solved to the end (its
+        deeper iterates start its next step).
+    fine : {"parent", "warm", "deep", "auto"}, optional
+        How the fine level starts: ``"parent"``: from the coarse iterate; ``"warm"``: from
+        its own previous step; ``"deep"``: from its own previous step where that start is
+        a stored iterate of level ``deep`` or below, else from the coarse iterate;
+        ``"auto"``: as ``"deep"``, and also from its own previous step where that is the
+        previous solution shifted into the cones, or where the carried start's relative
+        dual residual exceeds ``max_dres`` (then the chain is not solved again until the
+        own start fails its tests).
+    deep, max_dres : float, optional
+        Thresholds of ``fine="deep"`` and ``"auto"``.
+    theta : float, optional
+        The carried starts are made central to ``theta`` (:func:`centred`; 0: as carried).
+    coarse_options : dict, optional
+        Passed to :func:`femsand.solvers.ipm.solve_ipm` on the coarse levels.
+    **options
+        Passed to :func:`femsand.solvers.ipm.solve_ipm` on the fine level.
+    """
+
+    def __init__(
+        self,
+        templates,
+        maps,
+        *,
+        level=1e-2,
+        coarse="parent",
+        fine="parent",
+        deep=3e-4,
+        max_dres=0.5,
+        theta=0.0,
+        coarse_options=None,
+        **options,
+    ):
+        if coarse not in ("parent", "coarsest", "warm") or fine not in (
+            "parent",
+            "warm",
+            "deep",
+            "auto",
+        ):
+            raise ValueError(f"unknown starts coarse={coarse!r}, fine={fine!r}")
+        self.templates, self.maps = list(templates), list(maps)
+        if len(self.maps) != len(self.templates):
+            raise ValueError("one map per coarse mesh is needed")
+        self.level, self.coarse, self.fine, self.theta = level, coarse, fine, theta
+        self.deep, self.max_dres = deep, max_dres
+        self.coarse_options = dict(coarse_options or {})
+        self.options = options
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the states of the previous steps."""
+        self.states = [None] * (len(self.templates) + 1)
+        self._carried_dres = 0.0
+
+    def _own(self, i: int) -> bool:
+        """Whether level ``i`` starts from its own previous step."""
+        if self.states[i] is None:
+            return False
+        if i == len(self.templates):
+            return self.fine == "warm"
+        return self.coarse == "warm" or (self.coarse == "coarsest" and i == 0)
+
+    def solve(self, problem: ProjectionProblem, warm=None, **options) -> ProjectionSolution:
+        """Solve the fine ``problem`` (the next step of the run).
+
+        Parameters
+        ----------
+        problem : ProjectionProblem
+            The fine problem (its ``M``, operators and ``k`` those of every step).
+        warm : ProjectionSolution or dict, optional
+            The fine level's previous state (default: the one this solver kept).
+        **options
+            Passed to :func:`femsand.solvers.ipm.solve_ipm` on the fine level, besides
+            those given at construction.
+
+        Returns
+        -------
+        ProjectionSolution
+            As :func:`solve_nested` (``nested_iterations`` of the levels solved, coarsest
+            first, and ``nested_cost``); ``residuals["nested_start"]`` is ``"warm"``
+            where the fine level started from its own previous step, ``"nested"``
+            otherwise.
+        """
+        from femsand.solvers.ipm import solve_ipm, warm_point
+
+        opts = {**self.options, **options}
+        nf = len(self.templates)
+        if warm is not None:
+            self.states[nf] = warm_state(warm)
+        fine_state = self.states[nf]
+        if (
+            self.fine in ("deep", "auto")
+            and fine_state
+            and opts.get("warm_start", "iterate") == "iterate"
+        ):
+            keys = ("warm_kappa", "warm_shift", "warm_shift_max")
+            wp = warm_point(problem, fine_state, **{k: opts[k] for k in keys if k in opts})
+            if wp is not None and (
+                (wp[0] == "iterate" and wp[1] <= self.deep)
+                or (
+                    self.fine == "auto" and (wp[0] == "shift" or self._carried_dres > self.max_dres)
+                )
+            ):
+                sol = solve_ipm(problem, **{**opts, "start": wp[2:], "warm": fine_state})
+                self.states[nf] = sol.state
+                sol.residuals.update(
+                    nested_iterations=[sol.iterations],
+                    nested_cost=float(sol.iterations),
+                    nested_start="warm",
+                )
+                return sol
+        chain = galerkin_chain(problem, self.templates, self.maps)
+        lo = nf
+        while lo > 0 and not self._own(lo):
+            lo -= 1
+        L = self.level
+        start, its, cost = None, [], 0.0
+        for i in range(lo, nf + 1):
+            p = chain[i]
+            if start is not None:
+                start = _into_cones(p, start)
+            if i == nf and start is not None and self.fine == "auto":
+                self._carried_dres = _dual_residual(p, start)
+                if self._carried_dres > self.max_dres:
+                    start = None  # the fine level's own warm start (or the cold one)
+            if start is not None and self.theta > 0:
+                start = centred(p, start, self.theta)
+            prev = self.states[i]
+            if prev and start is None and i < nf and not self._own(i):
+                prev = {"cache": prev.get("cache")}  # the pattern only: a cold start
+            if i == nf:
+                sol = solve_ipm(p, **{**opts, "start": start, "warm": prev})
+                self.states[i] = sol.state
+                its.append(sol.iterations)
+                cost += sol.iterations
+                break
+            if self.coarse == "warm" or (self.coarse == "coarsest" and i == 0):
+                # solved to the end: its deeper iterates start its next step
+                extra = dict(warm_levels=(L, 1e-3, 3e-4))
+            else:
+                # stopped at the iterate handed on (the first with gap and residuals <= L)
+                extra = dict(warm_levels=(L,), stop_at=L)
+            sol = solve_ipm(p, start=start, warm=prev, **extra, **self.coarse_options)
+            st = sol.state
+            self.states[i] = st
+            hist = st["history"]
+            n = next((j for j in range(1, len(hist)) if max(hist[j]) <= L), len(hist) - 1)
+            its.append(n)
+            cost += n * p.ntri / problem.ntri
+            if "warm_x" in st:
+                xh, zh = st["warm_x"][0], st["warm_z"][0]
+            else:  # started below the level: no iterate was stored
+                xh, zh = st["x"], st["z"].T
+            start = prolong_iterate(chain[i + 1], self.maps[i], xh, zh)
+        how = "nested" if start is not None else "warm"
+        sol.residuals.update(nested_iterations=its, nested_cost=float(cost), nested_start=how)
+        return sol
+
+
+def _dual_residual(problem: ProjectionProblem, start) -> float:
+    """Relative dual residual ``|M x - b + A^T z| / max(|b|, |M x|)`` of a start."""
+    from femsand.solvers.cones import ConeMap
+
+    x, _, z = start
+    Mx = problem.M @ x
+    r = Mx - problem.b + ConeMap(problem).transpose(z)
+    return float(np.linalg.norm(r) / max(np.linalg.norm(problem.b), np.linalg.norm(Mx), 1e-300))
+
+
+def _into_cones(problem: ProjectionProblem, start):
+    """A carried start with ``s`` pushed into the cones where it is not strictly inside,
+    as the cold start does (Dirichlet data that are not linear along the coarse edges
+    give a child a slope its parent does not have); ``s = h - A x`` elsewhere."""
+    x, s, z = start
+    out = s[0] <= np.hypot(s[1], s[2])
+    if out.any():
+        s = s.copy()
+        s[0, out] = np.hypot(s[1, out], s[2, out]) + 0.5 * problem.area[out] * problem.k[out]
+    return x, s, z
