@@ -43,7 +43,7 @@ its vertices (``s > 0``: raising ``h_i`` steepens ``T``, i.e. ``i`` is uphill).
   the Fig. 3 case (65k triangles) :math:`c_0 = 0.3` took 148 factorisations and 1234
   Newton iterations against 606 and 2517 with :math:`c_0 = 0.1`, with the same largest
   slope (1.0006 k) and the profile 0.176 % instead of 0.149 % from the axisymmetric
-  reference.  ``E_i`` is added to the ``h`` row
+  reference; on 262k triangles 433 s instead of 1979 s.  ``E_i`` is added to the ``h`` row
   and removed from the ``m`` row of node ``i`` (the exchange conserves volume node by
   node and is diagonal, hence implicit and positivity preserving, in ``m``).  A node
   with ``m_i > 0`` stops growing when its steepest downhill triangle reaches ``k``, and
