@@ -10,7 +10,8 @@ none of whose vertices carries rolling grains, so they are evaluated on the *act
 triangles only (a vertex with ``m != 0``): the residual costs :math:`O(\#\text{active})`
 plus a few nodal vector operations, and its values are those of the whole-mesh sums (the
 skipped contributions are exact zeros).  The residual applies ``L`` edge by edge without
-forming its element matrices (:meth:`BCREDiscretisation.transport_apply`).  Only the Newton matrix needs whole-mesh terms:
+forming its element matrices (:meth:`BCREDiscretisation.transport_apply`).  Only the
+Newton matrix needs whole-mesh terms:
 :math:`\partial_m E_i = V_i \Psi_i/\nu` at every node and the transport operator
 ``L(h)`` on every triangle where it does not vanish (``grad h != 0``, or every
 triangle if :math:`\varepsilon_m > 0`).
@@ -275,6 +276,18 @@ class BCREDiscretisation:
     #: local vertex pairs of the three edges of a triangle
     EDGES = ((0, 1), (0, 2), (1, 2))
 
+    def _edge_galerkin_max(self, s, i, j, A, c, G):
+        r""":math:`\max(L^0_{ij}, L^0_{ji}) = \tfrac{|T|}{3}\max(s_i, s_j) + c\,s_i s_j
+        + \varepsilon_m |T| G_{ij}` on edge ``(i, j)`` (``c`` the streamline-diffusion
+        coefficient or None, ``G`` needed only for :math:`\varepsilon_m > 0`)."""
+        si, sj = s[:, i], s[:, j]
+        d = (A / 3.0) * np.maximum(si, sj)
+        if c is not None:
+            d += c * si * sj
+        if self.eps_m > 0:
+            d += (self.eps_m * A) * G[:, i, j]
+        return d
+
     def _abs_s(self, s: np.ndarray, tri: np.ndarray | None) -> np.ndarray:
         """The smoothed :math:`|s_i|` of the streamline diffusion (T, 3)."""
         a = _take(self.a, tri)
@@ -316,11 +329,7 @@ class BCREDiscretisation:
             dLm = G * alpha[:, None, None]
         for i, j in self.EDGES:
             si, sj = s[:, i], s[:, j]
-            d = A3 * np.maximum(si, sj)
-            if c is not None:
-                d += c * si * sj
-            if self.eps_m > 0:
-                d += self.eps_m * A * G[:, i, j]
+            d = self._edge_galerkin_max(s, i, j, A, c, G)
             fwd = (si >= sj)[:, None]
             Ga = np.where(fwd, G[:, i], G[:, j])  # (T, 3): the upstream vertex a
             dd = A3[:, None] * Ga
@@ -352,16 +361,11 @@ class BCREDiscretisation:
         if self.sd > 0:
             c = self.sd * A / self._abs_s(s, tri).sum(axis=1)
             Lm += (c * (s * m).sum(axis=1))[:, None] * s
-        if self.eps_m > 0:
-            G = self.G[tri]
+        G = self.G[tri] if self.eps_m > 0 else None
+        if G is not None:
             Lm += (self.eps_m * A)[:, None] * np.einsum("tij,tj->ti", G, m)
         for i, j in self.EDGES:
-            si, sj = s[:, i], s[:, j]
-            d = A3 * np.maximum(si, sj)
-            if c is not None:
-                d += c * si * sj
-            if self.eps_m > 0:
-                d += (self.eps_m * A) * G[:, i, j]
+            d = self._edge_galerkin_max(s, i, j, A, c, G)
             np.maximum(d, 0.0, out=d)
             d *= m[:, i] - m[:, j]
             Lm[:, i] += d
