@@ -491,10 +491,11 @@ class BCREModel(EngineModel):
 
         The Newton matrix (the exact Jacobian, assembled and handed to the linear solver:
         LU-factorised, or preconditioned for GMRES) is reused
-        from earlier iterations and steps while the iteration contracts fast (rate
-        :math:`\theta < 0.3`) and the step size is within 25 % of the one it was built
+        from earlier iterations and steps while that is cheaper than a new one
+        (:func:`rebuild_pays`) and the step size is within 25 % of the one it was built
         with (a simplified Newton iteration); otherwise it is rebuilt at the current
-        iterate.  Returns a :class:`~femsand.run.engine.StepOutcome` with the new state,
+        iterate.  Newton stops when the update, or the error left at the observed rate,
+        is below ``newton_tol`` and the step's volume defect below :data:`BALANCE_TOL`.  Returns a :class:`~femsand.run.engine.StepOutcome` with the new state,
         the volume balance of the step, the iteration counts and, with ``estimate``, the
         normalised local error estimate.  A Newton failure is reported as
         ``converged = False``, not raised.
