@@ -495,7 +495,8 @@ class BCREModel(EngineModel):
         (:func:`rebuild_pays`) and the step size is within 25 % of the one it was built
         with (a simplified Newton iteration); otherwise it is rebuilt at the current
         iterate.  Newton stops when the update, or the error left at the observed rate,
-        is below ``newton_tol`` and the step's volume defect below :data:`BALANCE_TOL`.  Returns a :class:`~femsand.run.engine.StepOutcome` with the new state,
+        is below ``newton_tol`` and the step's volume defect below :data:`BALANCE_TOL`.
+        Returns a :class:`~femsand.run.engine.StepOutcome` with the new state,
         the volume balance of the step, the iteration counts and, with ``estimate``, the
         normalised local error estimate.  A Newton failure is reported as
         ``converged = False``, not raised.
