@@ -11,7 +11,7 @@ from projection_cases import CASES, check_kkt, make_problem, point_load
 
 from femsand.errors import ConvergenceError
 from femsand.solvers.clarabel import solve_clarabel
-from femsand.solvers.ipm import solve_ipm
+from femsand.solvers.ipm import shifted_start, solve_ipm
 from femsand.solvers.newton import CHOLMOD_BINDINGS, _binding_available
 from femsand.solvers.projection import ProjectionProblem
 
@@ -227,3 +227,21 @@ def test_ipm_answer_does_not_depend_on_the_blocks(monkeypatch, disk_open):
     many = solve_ipm(disk_open)
     assert many.iterations == one.iterations
     np.testing.assert_allclose(many.x, one.x, rtol=0, atol=1e-12 * np.abs(one.x).max())
+
+
+def test_shifted_start_is_interior_and_checks_its_shapes():
+    import femsand as fs
+
+    dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.2, open="all")
+    model = fs.VariationalModel(dom, k=1.0, source=fs.PointSource((0.5, 0.5), 1.0))
+    problem = dataclasses.replace(model.problem, b=0.05 * model.load(0.0)[model.free])
+    T = problem.ntri
+    rng = np.random.default_rng(0)
+    lam = rng.normal(size=(T, 2))
+    x, s, z = shifted_start(problem, rng.normal(size=problem.n), lam)
+    assert np.all(s[0] > np.hypot(s[1], s[2])) and np.all(z[0] > np.hypot(z[1], z[2]))
+    np.testing.assert_array_equal(z[1:], -lam.T)  # the multiplier is kept
+    sol = solve_ipm(problem, start=(x, s, z))
+    assert sol.residuals["warm_start"] == "given" and sol.residuals["status"] == "solved"
+    with pytest.raises(ValueError, match="shape"):
+        shifted_start(problem, np.zeros(problem.n + 1), lam)

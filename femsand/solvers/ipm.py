@@ -38,7 +38,7 @@ from femsand.solvers.projection import (
     warm_state,
 )
 
-__all__ = ["solve_ipm", "warm_point"]
+__all__ = ["solve_ipm", "warm_point", "shifted_start"]
 
 log = logging.getLogger(__name__)
 
@@ -652,6 +652,55 @@ def warm_point(
     )
 
 
+def _pushed_in(problem, cmap: ConeMap, x, z, shift: float):
+    """``(s, z)`` of the point ``x``, ``z`` pushed into the cones: ``s = h - A x`` and
+    ``z`` (shape (3, T), modified in place) with their scalar parts raised to
+    ``max(v0, |v1|) + shift`` times the cold start's scale (``area k`` for ``s``,
+    ``zeta = |b|_1 / |Omega|^(1/2)`` for ``z``); raising ``z0`` leaves ``A^T z``
+    unchanged."""
+    h = cmap.h
+    s = h - cmap.apply(x)
+    s[0] = np.maximum(s[0], np.hypot(s[1], s[2])) + shift * h[0]
+    zeta = np.abs(problem.b).sum() / np.sqrt(problem.area.sum())
+    z[0] = np.maximum(z[0], np.hypot(z[1], z[2])) + shift * (zeta if zeta > 0 else 1.0)
+    return s, z
+
+
+def shifted_start(problem: ProjectionProblem, x, lam, shift: float = 0.1) -> tuple:
+    """A start for :func:`solve_ipm` (``start=``) from a surface and a multiplier
+    computed on other free nodes or triangles, e.g. the previous step on another
+    active region: ``x`` and ``z = (|lam|, -lam)`` pushed into the cones by ``shift``
+    times the cold start's scale.
+
+    Parameters
+    ----------
+    problem : ProjectionProblem
+        The problem to start.
+    x : ndarray (n,)
+        Heights of its free nodes (the previous surface there).
+    lam : ndarray (T, 2)
+        Multiplier of its triangles (the previous step's; zero where it had none).
+    shift : float, optional
+        On growth runs of a young pile on the open disc, steps on the active region
+        (8k / 18k triangles, 10 steps): 122 / 138 iterations from the cold start,
+        94 / 102 with 0.1, 95 / 103 with 0.3, 104 / 114 with 1, 107 with 1e-2.
+
+    Returns
+    -------
+    tuple
+        ``(x, s, z)``, ``s`` and ``z`` of shape (3, T) strictly inside their cones.
+    """
+    x = np.array(x, dtype=float)
+    lam = np.asarray(lam, dtype=float)
+    if x.shape != (problem.n,) or lam.shape != (problem.ntri, 2):
+        raise ValueError("shifted_start needs x of shape (n,) and lam of shape (T, 2)")
+    z = np.empty((3, problem.ntri))
+    z[1:] = -lam.T
+    z[0] = 0.0
+    s, z = _pushed_in(problem, ConeMap(problem), x, z, shift)
+    return x, s, z
+
+
 def _pack_iterates(levels, xs, zs) -> dict:
     """The stored iterates as arrays (so that a checkpoint keeps them)."""
     if not levels:
@@ -728,11 +777,7 @@ def _warm_point(wst: dict, problem, cmap: ConeMap, newton: _Newton, kappa, shift
         x, dres = prepared(xp, z)
         if not dres <= shift_max:
             return None
-        s = h - cmap.apply(x)
-        s[0] = np.maximum(s[0], np.hypot(s[1], s[2])) + shift * h[0]
-        # zeta of the cold start (x = 0); the shift of z0 leaves A^T z unchanged
-        zeta = np.abs(b).sum() / np.sqrt(problem.area.sum())
-        z[0] = np.maximum(z[0], np.hypot(z[1], z[2])) + shift * (zeta if zeta > 0 else 1.0)
+        s, z = _pushed_in(problem, cmap, x, z, shift)
         with np.errstate(all="ignore"):
             lam = NTScaling(s, z).lam
         mu = float(np.vdot(s, z)) / T
