@@ -683,7 +683,8 @@ def shifted_start(problem: ProjectionProblem, x, lam, shift: float = 0.1) -> tup
     shift : float, optional
         On growth runs of a young pile on the open disc, steps on the active region
         (8k / 18k triangles, 10 steps): 122 / 138 iterations from the cold start,
-        94 / 102 with 0.1, 95 / 103 with 0.3, 104 / 114 with 1, 107 with 1e-2.
+        100 / 105 with 0.1, 99 / 107 with 0.03, 103 / 116 with 0.01, 103 / 114 with
+        0.3, 116 / 124 with 1.
 
     Returns
     -------
