@@ -59,6 +59,21 @@ def test_region_steps_start_from_the_previous_step_shifted_into_the_cones():
     assert auto.iterations[0] == cold.iterations[0]  # the first step has no previous one
 
 
+def test_first_whole_mesh_step_after_region_steps_starts_shifted():
+    # the cone outgrows half of the disc in its third step, which is solved on the whole
+    # mesh: the last region step's surface and multiplier start it, not the cold start
+    dom = fs.Domain.disk(1.0, h=0.06)
+    kw = dict(k=1.0, source=fs.PointSource((0, 0), 1.0))
+    t_end = np.pi * 0.9**3 / 3
+    run = dict(t_end=t_end, dt=t_end / 12)
+    auto, whole, tight = _both(dom, run, **kw)
+    cold = fs.VariationalModel(dom, solver_options={"warm_start": False}, **kw).run(**run)
+    _same(auto, whole, tight)
+    assert auto.region_fraction[1] < 0.5 and auto.region_fraction[2] == 1.0
+    # measured: 9 iterations against 12 from the cold start
+    assert auto.iterations[2] < cold.iterations[2]
+
+
 def test_walled_bin_and_two_sources():
     dom = fs.Domain.rectangle((0, 0), (4, 1.5), h=0.06, open="top")
     src = [fs.DiskSource((0.4, 0.3), 0.1, 0.3), fs.PointSource((3.2, 0.8), 0.2)]

@@ -183,8 +183,9 @@ class VariationalModel(EngineModel):
         the cut, every triangle admissible), growing the region where the certificate
         fails (:mod:`femsand.models.region`); it takes the whole mesh when the region
         would cover more than half of it and for the first step after an event.  The
-        interior point starts a region other than the last step's from the old
-        surface and the last step's multiplier pushed into the cones
+        interior point starts a region other than the last step's (and the first
+        whole-mesh step after a region) from the old surface and the last step's
+        multiplier pushed into the cones
         (:func:`femsand.solvers.ipm.shifted_start`): on the 1M-triangle young pile
         of ``benchmarks/bench_region.py`` its second step took 14 instead of 19
         iterations from the cold start.  ``"whole"`` solves every step on the whole
@@ -490,7 +491,10 @@ class VariationalModel(EngineModel):
             except ConvergenceError:
                 sol = None  # the run's own warm start below
         if sol is None:
-            sol = self._solve(problem, warm)
+            # the first whole-mesh step after steps on a region: the interior point's
+            # warm start needs the same unknowns, so the shifted previous step instead
+            start = self._shifted_previous(problem, h[f], slice(None), warm)
+            sol = self._solve(problem, warm, start=start)
         h_new = h.copy()
         h_new[f] = sol.x
         h_new[d] = self.h0[d]
@@ -597,7 +601,7 @@ class VariationalModel(EngineModel):
             k=self.k[tris],
             coords=S.mesh.p[:, f].T,
         )
-        sol = self._solve(problem, warm, start=self._region_start(problem, h[f], tris, warm))
+        sol = self._solve(problem, warm, start=self._shifted_previous(problem, h[f], tris, warm))
         h_new = h.copy()
         h_new[f] = sol.x
         lam = np.zeros((S.area.size, 2))
@@ -605,18 +609,19 @@ class VariationalModel(EngineModel):
         sol.lam = lam
         return h_new, lam, sol
 
-    def _region_start(self, problem, x, tris, warm):
-        """The interior point's start on an active region other than the last step's:
-        the old surface and the last step's multiplier pushed into the cones
-        (:func:`femsand.solvers.ipm.shifted_start`; the warm start of
+    def _shifted_previous(self, problem, x, tris, warm):
+        """The interior point's start for a step whose unknowns differ from the last
+        step's (another active region, or the whole mesh after a region): the old
+        surface and the last step's multiplier on the triangles ``tris`` pushed into
+        the cones (:func:`femsand.solvers.ipm.shifted_start`; the warm start of
         :func:`~femsand.solvers.ipm.solve_ipm` needs the same unknowns).  None where
-        the solver's own warm start applies or is switched off."""
+        that warm start applies or is switched off."""
         if (
             self.solver != "ipm"
             or self._lam_prev is None
             or self.solver_options.get("warm_start", "iterate") is False
             or "start" in self.solver_options
-            or np.shape((warm or {}).get("x")) == (problem.n,)
+            or np.shape((warm or {}).get("s")) == (problem.ntri, 3)
         ):
             return None
         return shifted_start(problem, x, self._lam_prev[tris])
