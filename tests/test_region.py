@@ -40,20 +40,13 @@ def test_young_pile_on_a_large_table_is_solved_where_the_sand_is():
     # solved on a region of 19% to 34% of the nodes (measured), certified at once
     assert np.all(auto.region_fraction < 0.4) and np.all(auto.region_retries == 0)
     assert np.all(runs[1].region_fraction == 1.0)
-
-
-def test_region_steps_start_from_the_previous_step_shifted_into_the_cones():
     # each step's region differs from the last one's, so the interior point's own warm
     # start (same unknowns) cannot apply; the previous surface and multiplier pushed
     # into the cones replace the cold start: fewer iterations, the same answer
-    dom = fs.Domain.rectangle((0, 0), (3, 2), h=0.06, open="all")
-    kw = dict(k=1.0, source=fs.PointSource((1.0, 1.0), 1.0))
-    run = dict(t_end=0.3, dt=0.05)
-    auto, whole, tight = _both(dom, run, **kw)
-    cold = fs.VariationalModel(dom, solver_options={"warm_start": False}, **kw).run(**run)
-    _same(cold, whole, tight)
-    _same(auto, whole, tight)
-    assert np.all(auto.region_fraction < 0.4)
+    cold = fs.VariationalModel(
+        dom, k=1.0, source=fs.PointSource((1.0, 1.0), 1.0), solver_options={"warm_start": False}
+    ).run(t_end=0.3, dt=0.05)
+    _same(cold, *runs[1:])
     # measured: 48 iterations in steps 2-6 against 61 from the cold start
     assert auto.iterations[1:].sum() <= 0.85 * cold.iterations[1:].sum()
     assert auto.iterations[0] == cold.iterations[0]  # the first step has no previous one
