@@ -67,6 +67,23 @@ def test_first_whole_mesh_step_after_region_steps_starts_shifted():
     assert auto.iterations[2] < cold.iterations[2]
 
 
+def test_a_shifted_start_that_fails_falls_back_to_the_solvers_own(monkeypatch):
+    import functools
+
+    from femsand.models import variational
+    from femsand.solvers.ipm import shifted_start
+
+    # a start pushed absurdly deep into the cones needs more than max_iter iterations
+    monkeypatch.setattr(variational, "shifted_start", functools.partial(shifted_start, shift=1e9))
+    dom = fs.Domain.rectangle((0, 0), (3, 2), h=0.06, open="all")
+    kw = dict(k=1.0, source=fs.PointSource((1.0, 1.0), 1.0), solver_options={"max_iter": 20})
+    auto = fs.VariationalModel(dom, **kw).run(t_end=0.3, dt=0.05)
+    whole = fs.VariationalModel(dom, region="whole", **kw).run(t_end=0.3, dt=0.05)
+    assert np.abs(auto.h - whole.h).max() <= 1e-7 * whole.h.max()
+    # the steps whose shifted start failed count its 20 iterations and the cold solve's
+    assert auto.iterations.max() > 20
+
+
 def test_walled_bin_and_two_sources():
     dom = fs.Domain.rectangle((0, 0), (4, 1.5), h=0.06, open="top")
     src = [fs.DiskSource((0.4, 0.3), 0.1, 0.3), fs.PointSource((3.2, 0.8), 0.2)]

@@ -493,8 +493,7 @@ class VariationalModel(EngineModel):
         if sol is None:
             # the first whole-mesh step after steps on a region: the interior point's
             # warm start needs the same unknowns, so the shifted previous step instead
-            start = self._shifted_previous(problem, h[f], slice(None), warm)
-            sol = self._solve(problem, warm, start=start)
+            sol = self._solve_shifted(problem, h[f], slice(None), warm)
         h_new = h.copy()
         h_new[f] = sol.x
         h_new[d] = self.h0[d]
@@ -601,13 +600,27 @@ class VariationalModel(EngineModel):
             k=self.k[tris],
             coords=S.mesh.p[:, f].T,
         )
-        sol = self._solve(problem, warm, start=self._shifted_previous(problem, h[f], tris, warm))
+        sol = self._solve_shifted(problem, h[f], tris, warm)
         h_new = h.copy()
         h_new[f] = sol.x
         lam = np.zeros((S.area.size, 2))
         lam[tris] = sol.lam
         sol.lam = lam
         return h_new, lam, sol
+
+    def _solve_shifted(self, problem, x, tris, warm):
+        """:meth:`_solve` from :meth:`_shifted_previous` where that applies, from the
+        solver's own start where it does not or where it failed to converge."""
+        start = self._shifted_previous(problem, x, tris, warm)
+        spent = 0
+        if start is not None:
+            try:
+                return self._solve(problem, warm, start=start)
+            except ConvergenceError as exc:  # the solver's own start below
+                spent = exc.iterations or 0
+        sol = self._solve(problem, warm)
+        sol.iterations += spent  # the failed attempt counts
+        return sol
 
     def _shifted_previous(self, problem, x, tris, warm):
         """The interior point's start for a step whose unknowns differ from the last
