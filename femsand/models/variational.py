@@ -137,6 +137,35 @@ class VariationalResult(RunResult):
     bare: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
+def node_set_problem(
+    space: P1Space,
+    M: sp.spmatrix,
+    free: np.ndarray,
+    held: np.ndarray,
+    h_held: np.ndarray,
+    k: np.ndarray,
+    tris: np.ndarray | None = None,
+    b: np.ndarray | None = None,
+) -> ProjectionProblem:
+    r"""The projection problem for the heights of the nodes ``free``, the nodes ``held``
+    fixed at ``h_held``, on the triangles ``tris`` (all for None):
+    :math:`\min \tfrac12 x^T M_{ff} x - b^T x` with :math:`|G_f x + G_h h_{held}|_T \le
+    k_T`, so ``c = (G_x[:, held] h_held, G_y[:, held] h_held)``; ``b`` zero unless
+    given."""
+    Gx, Gy = (space.Gx, space.Gy) if tris is None else (space.Gx[tris], space.Gy[tris])
+    Gx, Gy = Gx.tocsc(), Gy.tocsc()
+    return ProjectionProblem(
+        M=M[free][:, free].tocsr(),
+        b=np.zeros(free.size) if b is None else b,
+        Gx=Gx[:, free].tocsr(),
+        Gy=Gy[:, free].tocsr(),
+        c=np.column_stack((Gx[:, held] @ h_held, Gy[:, held] @ h_held)),
+        area=space.area if tris is None else space.area[tris],
+        k=k if tris is None else k[tris],
+        coords=space.mesh.p[:, free].T,
+    )
+
+
 class VariationalModel(EngineModel):
     """The variational (critical-slope) model of pile growth on a :class:`Domain`.
 
@@ -320,18 +349,7 @@ class VariationalModel(EngineModel):
         self.free = np.nonzero(free)[0]
         f, d = self.free, self.fixed
         self._MfD = self.M[f][:, d].tocsr()
-        Gx, Gy = S.Gx.tocsc(), S.Gy.tocsc()
-        c = np.column_stack((Gx[:, d] @ self.h0[d], Gy[:, d] @ self.h0[d]))
-        self.problem = ProjectionProblem(
-            M=self.M[f][:, f].tocsr(),
-            b=np.zeros(f.size),
-            Gx=Gx[:, f].tocsr(),
-            Gy=Gy[:, f].tocsr(),
-            c=c,
-            area=S.area,
-            k=cfg.k,
-            coords=S.mesh.p[:, f].T,
-        )
+        self.problem = node_set_problem(S, self.M, f, d, self.h0[d], cfg.k)
         self._boundary_tags = cfg.domain.boundary_tags()
         self._load_cache: np.ndarray | None = None
         self._step_load: tuple | None = None
@@ -382,19 +400,8 @@ class VariationalModel(EngineModel):
             S = p1_space(d.mesh)
             h0 = self.h0[:nc]
             fixed = d.open_nodes
-            Gx, Gy = S.Gx.tocsc(), S.Gy.tocsc()
-            templates.append(
-                ProjectionProblem(
-                    M=sp.diags(S.node_volumes()[free]).tocsr(),
-                    b=np.zeros(free.size),
-                    Gx=Gx[:, free].tocsr(),
-                    Gy=Gy[:, free].tocsr(),
-                    c=np.column_stack((Gx[:, fixed] @ h0[fixed], Gy[:, fixed] @ h0[fixed])),
-                    area=S.area,
-                    k=np.ones(S.area.size),
-                    coords=S.mesh.p[:, free].T,
-                )
-            )
+            M = sp.diags(S.node_volumes()).tocsr()
+            templates.append(node_set_problem(S, M, free, fixed, h0[fixed], np.ones(S.area.size)))
             h0s.append(h0)
         try:
             maps = [
@@ -589,17 +596,8 @@ class VariationalModel(EngineModel):
         f, held, tris = reg.free, reg.held, reg.tris
         hD = h[held]
         Mf = M[f]
-        Gx, Gy = S.Gx[tris], S.Gy[tris]
-        problem = ProjectionProblem(
-            M=Mf[:, f].tocsr(),
-            b=Mf @ h + dt * F[f] - Mf[:, held] @ hD,
-            Gx=Gx[:, f].tocsr(),
-            Gy=Gy[:, f].tocsr(),
-            c=np.column_stack((Gx[:, held] @ hD, Gy[:, held] @ hD)),
-            area=S.area[tris],
-            k=self.k[tris],
-            coords=S.mesh.p[:, f].T,
-        )
+        b = Mf @ h + dt * F[f] - Mf[:, held] @ hD
+        problem = node_set_problem(S, M, f, held, hD, self.k, tris=tris, b=b)
         sol = self._solve_shifted(problem, h[f], tris, warm)
         h_new = h.copy()
         h_new[f] = sol.x

@@ -276,14 +276,11 @@ def centred(problem: ProjectionProblem, start, theta: float):
     """``start = (x, s, z)`` with ``z_0`` raised on every cone by one constant so that
     the relative gap is at least ``theta`` times the relative dual residual (``z_0``
     does not enter ``A^T z``: the residuals are unchanged, the cones more central)."""
-    from femsand.solvers.cones import ConeMap
-
     x, s, z = start
     if theta <= 0:
         return x, s, z
     Mx = problem.M @ x
-    r = Mx - problem.b + ConeMap(problem).transpose(z)
-    dres = np.linalg.norm(r) / max(np.linalg.norm(problem.b), np.linalg.norm(Mx), 1e-300)
+    dres = _dual_residual(problem, start)
     denom = max(abs(float(x @ Mx)), abs(float(problem.b @ x)), 1e-300)
     gap = float(np.vdot(s, z))
     want = theta * dres * denom
