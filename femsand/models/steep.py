@@ -108,6 +108,8 @@ class SteepSupport:
     edge_weight : sparse (T, E)
         ``1 / (sum of the areas of the triangles on the edge)`` for the triangles of
         every edge: how a routed edge flux is shared.
+    descent : ndarray of int (N,)
+        The nodes by decreasing support height: every route runs forward in it.
     """
 
     steep: np.ndarray
@@ -122,36 +124,37 @@ class SteepSupport:
     edge: np.ndarray
     edge_weight: sp.csr_matrix
     nnodes: int
+    descent: np.ndarray
 
     def route(self, bare: np.ndarray, absorbed: np.ndarray):
         """Run the absorbed volume of the bare nodes down the support.
 
         Solves :math:`x = a + P_{BB} x` for the throughput ``x`` of the bare nodes
-        (``P`` the routing shares; the bare nodes form a graph without cycles, as
-        every route descends), and returns the volume delivered to every node that
-        is not bare, shape (N,), and the volume carried by every route, shape (R,).
+        (``P`` the routing shares; every route descends, so with the bare nodes
+        numbered by decreasing support height ``I - P_BB`` is unit lower triangular
+        and the solve is one forward substitution), and returns the volume delivered
+        to every node that is not bare, shape (N,), the volume carried by every
+        route, shape (R,), and the throughput, shape (N,).
         """
         n = self.nnodes
         a = np.where(bare, absorbed, 0.0)
         on = bare[self.src]
         src, dst, w = self.src[on], self.dst[on], self.share[on]
-        delivered = np.zeros(n)
         carried = np.zeros(self.src.size)
         if not bare.any() or not np.any(a):
-            return delivered, carried, np.zeros(n)
-        idx = np.flatnonzero(bare)
+            return np.zeros(n), carried, np.zeros(n)
+        idx = self.descent[bare[self.descent]]
         pos = np.full(n, -1)
         pos[idx] = np.arange(idx.size)
         inner = bare[dst]
-        P = sp.csc_matrix(
-            (w[inner], (pos[dst[inner]], pos[src[inner]])), shape=(idx.size, idx.size)
+        strict = sp.csr_matrix(
+            (-w[inner], (pos[dst[inner]], pos[src[inner]])), shape=(idx.size, idx.size)
         )
-        A = (sp.identity(idx.size, format="csc") - P).tocsc()
-        x = np.atleast_1d(spla.spsolve(A, a[idx]))
+        x = spla.spsolve_triangular(strict, a[idx], lower=True, unit_diagonal=True)
         through = np.zeros(n)
         through[idx] = x
         flow = w * through[src]
-        np.add.at(delivered, dst[~inner], flow[~inner])
+        delivered = np.bincount(dst[~inner], weights=flow[~inner], minlength=n)
         carried[np.flatnonzero(on)] = flow
         return delivered, carried, through
 
@@ -243,6 +246,7 @@ def classify(space: P1Space, h0: np.ndarray, k: np.ndarray, open_mask: np.ndarra
         edge=eid,
         edge_weight=W,
         nnodes=n,
+        descent=np.argsort(-h0, kind="stable"),
     )
 
 
