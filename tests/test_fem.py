@@ -59,6 +59,20 @@ def test_gradient_blocks_are_the_sliced_gradient_operators(space):
         assert g.shape == w.shape and abs(g - w).max() == 0.0
 
 
+def test_triangles_at_and_layers_match_the_whole_mesh_masks(space):
+    rng = np.random.default_rng(5)
+    t = space.mesh.t
+    nodes = rng.choice(space.nnodes, 7, replace=False)
+    mask = np.zeros(space.nnodes, dtype=bool)
+    mask[nodes] = True
+    assert np.array_equal(space.triangles_at(nodes), np.flatnonzero(mask[t].any(axis=0)))
+    for n in (0, 1, 3):
+        want = mask.copy()
+        for _ in range(n):
+            want[t[:, want[t].any(axis=0)].ravel()] = True
+        assert np.array_equal(space.layers(nodes, n), np.flatnonzero(want))
+
+
 def test_mass_integrates_linear_functions_exactly(space):
     x, y = space.mesh.p
     one = np.ones(space.nnodes)

@@ -84,6 +84,32 @@ class P1Space:
         local = self.area[:, None, None] * np.einsum("tid,tjd->tij", self.dphi, self.dphi)
         return self._assemble(local)
 
+    @cached_property
+    def node_triangles(self) -> sp.csr_matrix:
+        """Incidence of the nodes (rows) and the triangles holding them (columns)."""
+        t = self.mesh.t
+        T = t.shape[1]
+        ones = np.ones(3 * T, dtype=np.int8)
+        return sp.csr_matrix((ones, (t.ravel(), np.tile(np.arange(T), 3))), shape=(self.nnodes, T))
+
+    def triangles_at(self, nodes: np.ndarray) -> np.ndarray:
+        """The triangles with a node in ``nodes`` (indices, sorted): the rows of
+        :attr:`node_triangles` gathered without sparse slicing, so that the cost
+        scales with the nodes asked for, not with the mesh."""
+        A = self.node_triangles
+        lo = A.indptr[nodes]
+        cnt = A.indptr[nodes + 1] - lo
+        start = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
+        return np.unique(A.indices[start + np.arange(start.size)])
+
+    def layers(self, nodes: np.ndarray, n: int) -> np.ndarray:
+        """``nodes`` and every node within ``n`` layers of triangles of them (sorted
+        indices; each layer adds the nodes of the triangles that touch the set)."""
+        out = np.unique(nodes)
+        for _ in range(n):
+            out = np.unique(self.mesh.t[:, self.triangles_at(out)])
+        return out
+
     def gradient_blocks(
         self, tris: np.ndarray, free: np.ndarray, held: np.ndarray
     ) -> tuple[sp.csr_matrix, sp.csr_matrix, sp.csr_matrix, sp.csr_matrix]:

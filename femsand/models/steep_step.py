@@ -74,7 +74,7 @@ def _build(model, bare: np.ndarray, region_mask: np.ndarray | None):
     held_mask = model._open_mask | bare
     free_mask = ~held_mask if region_mask is None else ~held_mask & region_mask
     f = np.flatnonzero(free_mask)
-    tris = np.flatnonzero(free_mask[mesh.t].any(axis=0))
+    tris = S.triangles_at(f)
     nodes = np.unique(mesh.t[:, tris].ravel())
     held = nodes[~free_mask[nodes]]
     kk = np.where(relaxed(model, bare, tris), model.steep.bound[tris], model.k[tris])
@@ -225,7 +225,7 @@ def predict_cover(
     covered (``bare & ~new_bare``): before the first pass of a step, the pile's contact
     line, with ``h_cur`` the old surface raised by the previous step's rise.
     """
-    ss, mesh = model.steep, model.space.mesh
+    ss, S, n = model.steep, model.space, model.space.nnodes
     if changed is None:
         changed = bare & ~new_bare
     iters = solves = 0
@@ -234,7 +234,9 @@ def predict_cover(
         delivered, _, _ = ss.route(new_bare, absorbed)
         load = np.where(new_bare, 0.0, dt * F + carry) + delivered
         held_mask = model._open_mask | new_bare
-        patch = region._layers(mesh.t, changed, model.cover_prediction) & ~held_mask
+        patch = np.zeros(n, dtype=bool)
+        patch[S.layers(np.flatnonzero(changed), model.cover_prediction)] = True
+        patch &= ~held_mask
         if not patch.any():
             break
         built = _build(model, new_bare, patch)
