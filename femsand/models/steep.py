@@ -41,6 +41,11 @@ step's:
   it), or when sand reached it in the step and the neighbour stands less than
   ``k L_ij`` below its support (the arriving grains can rest on the pile below at a
   slope ``<= k``);
+* a pass that would only cover nodes the pile reaches by a sliver (together holding
+  less than :data:`femsand.models.steep_step.REACH_SLIVER` of the step's volume, their
+  areas times the height of the pile's level above their support) leaves them bare:
+  they are covered in a later step, when the pile has risen over them, instead of
+  costing a pass for a volume far below the tolerance of the absorbed volumes;
 * a node that is not bare and ends below its support by more than ``eps`` becomes
   bare, and stays bare for the rest of the step (so that no node flips back and forth);
 * where a pass covered nodes, local solves on a few layers of triangles around them
@@ -260,6 +265,7 @@ def cover_update(
     eps: float,
     absorbed: np.ndarray | None = None,
     eps_a: float = np.inf,
+    level_out: np.ndarray | None = None,
 ) -> np.ndarray:
     r"""The bare set after a pass (see the module notes): bare nodes a pile reaches
     become covered, nodes left below the support become bare (``frozen`` marks the
@@ -273,7 +279,8 @@ def cover_update(
     towards a face), and a bare node with :math:`e_i > h_{0,i}` is reached too.
     ``k_node`` is the smallest ``k`` of the triangles at each node.  A node without
     sand next to a bare node whose ``absorbed`` volume is below ``-eps_a`` (the bare
-    node has to feed it) becomes bare too.
+    node has to feed it) becomes bare too.  ``level_out`` (shape (N,)), if given,
+    receives the level ``e`` (``-inf`` where no pile reaches).
     """
     new = bare.copy()
     d = h - h0
@@ -302,6 +309,8 @@ def cover_update(
             break
         reached = now
     new &= ~(reached & ~frozen)
+    if level_out is not None:
+        level_out[:] = level
     # a node that is not bare but lies below its support (by 1e-3 eps: far above the
     # noise of the solvers here, 1e-14), or that a bare node has to
     # feed (a negative absorbed volume: the neighbour would dig into the support)

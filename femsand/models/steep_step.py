@@ -111,14 +111,31 @@ def active_region(model, bare: np.ndarray, seed: np.ndarray, vol: float, halo: f
     nodes."""
     mesh = model.space.mesh
     held = model._open_mask | bare
-    kmin = float(model.k.min())
-    delta = 0.0
-    if vol > 0 and seed.any():
-        seed_area = float(model._volumes[seed].sum())
-        delta = min(1.25 * np.cbrt(3.0 * vol / (np.pi * kmin)), 1.5 * vol / (kmin * seed_area))
-        delta *= halo
+    delta = _halo(model, seed, vol, halo)
     mask = _fits(region.grow(mesh.p, mesh.t, seed, delta) | model.steep.eligible, held)
     return None if mask is None else (mask, delta)
+
+
+def _halo(model, seed, vol, halo, landing=False):
+    r"""The dilation of :mod:`femsand.models.region` for the seed ``seed`` and the
+    volume ``vol``, times ``halo``.  ``landing``: the seed is where routed sand lands
+    on ground without a pile (a step that began without sand in the flow); the
+    distance is then also at most the width of a band of the seed's length with a
+    triangular cross-section at slope ``k`` that holds ``vol``,
+    :math:`\sqrt{2 V h / (k_{min} |S|)}` (``h`` the mesh size): on the hill of
+    ``benchmarks/bench_steep.py`` the grains of the first step land on a ring at the
+    foot of the face.  At 8k triangles the regions of the first two steps then hold
+    29 % and 32 % of the free nodes; 62 % and 32 % with the cone's radius alone; 36 %
+    and 64 % with no dilation (the first region's certificate fails once, and the
+    next step's halo is four times larger)."""
+    if not (vol > 0 and seed.any()):
+        return 0.0
+    kmin = float(model.k.min())
+    area = float(model._volumes[seed].sum())
+    delta = min(1.25 * np.cbrt(3.0 * vol / (np.pi * kmin)), 1.5 * vol / (kmin * area))
+    if landing:
+        delta = min(delta, np.sqrt(2.0 * vol * model.domain.mesh_size / (kmin * area)))
+    return delta * halo
 
 
 #: Largest share of the free nodes a pass solves for on an active region; beyond it the
@@ -198,7 +215,20 @@ def thickness_eps(model, h: np.ndarray) -> float:
 
 
 def predict_cover(
-    model, h, h_cur, F, dt, carry, bare, new_bare, frozen, eps, absorbed, rounds=6, changed=None
+    model,
+    h,
+    h_cur,
+    F,
+    dt,
+    carry,
+    bare,
+    new_bare,
+    frozen,
+    eps,
+    absorbed,
+    rounds=6,
+    changed=None,
+    layers=None,
 ):
     r"""The bare set after a pass, with the nodes the next passes would cover predicted
     by local solves; returns ``(bare set, iterations, linear solves, local)``, ``local``
@@ -212,10 +242,11 @@ def predict_cover(
     h = 0.03: 58, 18, 8, 2, 0 nodes in five passes of one step).  Here the projection
     of the step (the same :math:`\min \tfrac12 \|\varphi - h^n\|_M^2 - (\ell, \varphi)`,
     ``ell`` the step's load with the absorbed volumes routed for the new bare set) is
-    solved on a patch of ``model.cover_prediction`` layers of triangles around the
-    nodes just covered, every other node held at the pass's surface ``h_cur`` (or at
-    ``h0`` when bare), and :func:`~femsand.models.steep.cover_update` is applied to its
-    surface; nodes it covers are taken (the sinks it would add are not), up to
+    solved on a patch of ``layers`` (default ``model.cover_prediction``) layers of
+    triangles around the nodes just covered, every other node held at the pass's
+    surface ``h_cur`` (or at ``h0`` when bare), and
+    :func:`~femsand.models.steep.cover_update` is applied to its surface; nodes it
+    covers are taken (the sinks it would add are not), up to
     ``rounds`` times.  The local surface is a prediction only, solved to
     ``model.cover_prediction_tol``: the next pass solves the whole problem with the
     predicted bare set at the model's tolerance and its update may undo what was
@@ -228,6 +259,8 @@ def predict_cover(
     ss, S, n = model.steep, model.space, model.space.nnodes
     if changed is None:
         changed = bare & ~new_bare
+    if layers is None:
+        layers = model.cover_prediction
     iters = solves = 0
     local, lam_loc = None, None
     for _ in range(rounds):
@@ -235,7 +268,7 @@ def predict_cover(
         load = np.where(new_bare, 0.0, dt * F + carry) + delivered
         held_mask = model._open_mask | new_bare
         patch = np.zeros(n, dtype=bool)
-        patch[S.layers(np.flatnonzero(changed), model.cover_prediction)] = True
+        patch[S.layers(np.flatnonzero(changed), layers)] = True
         patch &= ~held_mask
         if not patch.any():
             break
@@ -266,6 +299,15 @@ def predict_cover(
         new_bare = more
         h_cur = h_loc
     return new_bare, iters, solves, local
+
+
+#: Rounds and layers of the prediction in a step that began with no pile on the edge of
+#: the bare set (:func:`step_steep`): twice the usual.  On the hill of
+#: ``benchmarks/bench_steep.py`` the first step covers 240-400 nodes of a bare face; with
+#: the usual 2 layers and 6 rounds its prediction from the first pass (all the sand at
+#: the foot) stopped short of them by 41 / 123 nodes at 8k / 18k triangles (3 / 4
+#: passes); 4 layers and 12 rounds: 2 / 3 passes.
+FRESH_PREDICTION = {"layers": 4, "rounds": 12}
 
 
 #: Shift of :func:`femsand.solvers.ipm.shifted_start` for a pass started from the
@@ -321,6 +363,27 @@ def _local_solve(model, problem):
     )
 
 
+#: Share of a step's volume scale (the one of ``transit_tol``) below which the nodes a
+#: pass would cover, all of them reached and none uncovered, are left bare for a later
+#: step (:func:`_leave_slivers`).  On the steep hill of ``benchmarks/bench_steep.py`` at
+#: 8k triangles two passes covered one node each, holding 1.5e-6 and 9.2e-6 of it (757
+#: -> 722 iterations, 17 -> 15 passes in ten steps); a share of 1e-3 also left 18 nodes
+#: holding 3e-4 of it in the first step at 18k triangles, which cost three passes more
+#: in the third.
+REACH_SLIVER = 1e-5
+
+
+def _leave_slivers(model, bare, new_bare, level, scale):
+    """``new_bare``, or ``bare`` when the only change is nodes the pile reaches that
+    would hold less than :data:`REACH_SLIVER` of ``scale`` together (their volumes
+    times the height of the pile's ``level`` above their support)."""
+    reached = bare & ~new_bare
+    if not reached.any() or (new_bare & ~bare).any():
+        return new_bare
+    hold = float(model._volumes[reached] @ (level[reached] - model.h0[reached]))
+    return bare.copy() if hold <= REACH_SLIVER * scale else new_bare
+
+
 def _contact(model, bare, d, eps):
     """Nodes with sand that share a triangle with a bare node (the pile's contact line
     on the support)."""
@@ -352,9 +415,10 @@ def step_steep(model, h, F, dt, warm):
     vol_scale = float(dt * np.abs(F).sum())
     sol, mismatch, scale = None, np.inf, np.inf
     mesh = S.mesh
-    reg_mask, delta, retries = None, 0.0, 0
+    reg_mask, delta, retries, seeded = None, 0.0, 0, False
     if model.region == "auto" and model._seed is not None:
         seed = model._seed | ((F > 0) & ~bare)
+        seeded = bool(seed.any())
         got_region = active_region(model, bare, seed, vol_scale, model._halo)
         if got_region is not None:
             reg_mask, delta = got_region
@@ -365,8 +429,12 @@ def step_steep(model, h, F, dt, warm):
     # the surface raised by the last step's rise (else the first pass solves with the
     # last step's bare set and only finds where the pile went)
     skip, model._pre_skip = model._pre_skip, False
+    contact = _contact(model, bare, d, eps) if predicting else None
+    # a step that begins with no pile on the support's edge (the first on a bare face):
+    # its first pass finds where the sand lands and the pile's whole climb is predicted
+    # from there, on wider patches and in more rounds (FRESH_PREDICTION)
+    wide = {} if contact is None or contact.any() else FRESH_PREDICTION
     if predicting and model.pre_predict and model._rate is not None and not skip:
-        contact = _contact(model, bare, d, eps)
         if contact.any():
             h_est = h + dt * model._rate
             predicted, pre_iters, pre_solves, _ = predict_cover(
@@ -389,6 +457,9 @@ def step_steep(model, h, F, dt, warm):
                 # the region must hold every node the step loads
                 outside = (load != 0) & ~held_mask & ~reg_mask
                 if outside.any():
+                    if not seeded:  # where the routed sand lands is the seed
+                        landed = (load > 0) & ~held_mask
+                        delta = max(delta, _halo(model, landed, vol_scale, model._halo, True))
                     grown = region.grow(mesh.p, mesh.t, reg_mask | outside, delta)
                     reg_mask = _fits(grown | ss.eligible, held_mask)
             built = kind_problem(model, bare, reg_mask)
@@ -467,15 +538,17 @@ def step_steep(model, h, F, dt, warm):
         scale = vol_scale + float(np.abs(got).sum()) + float(np.abs(M @ (h_new - h)).sum())
         transit = np.where(bare, got + carry - absorbed, 0.0)
         mismatch = float(np.abs(transit).sum())
+        level = np.empty(n)
         new_bare = cover_update(
-            ss, model._k_node, bare, frozen, h_new, model.h0, eps, got, 1e-6 * scale
+            ss, model._k_node, bare, frozen, h_new, model.h0, eps, got, 1e-6 * scale, level
         )
         new_bare = squeeze(model, new_bare, frozen)
+        new_bare = _leave_slivers(model, bare, new_bare, level, scale)
         start_from = None  # (surface, multiplier) that starts the next pass, if any
         if predicting and (bare & ~new_bare).any():
             nxt = np.where(new_bare, np.maximum(got + carry, 0.0), 0.0)
             predicted, li, ls, local = predict_cover(
-                model, h, h_new, F, dt, carry, bare, new_bare, frozen, eps, nxt
+                model, h, h_new, F, dt, carry, bare, new_bare, frozen, eps, nxt, **wide
             )
             iters += li
             solves += ls
