@@ -318,15 +318,32 @@ FRESH_PREDICTION = {"layers": 4, "rounds": 12}
 PASS_START_SHIFT = 0.03
 
 
-def _solve_pass(model, problem, warm, f, tris, start_from):
+#: Level at which the interior point stops a pass that is expected to change the bare
+#: set (:func:`_solve_pass`): the first pass of a step whose bare set no prediction
+#: moved.  On the hill of ``benchmarks/bench_steep.py`` (8k triangles, every pass of ten
+#: steps solved both ways) the bare sets after such a pass at 1e-4 were those after the
+#: full solve; a stopped pass that leaves the bare set as it was is carried on from its
+#: iterate to the model's tolerance (the iterates are those of the full solve).
+DISCOVERY_LEVEL = 1e-4
+
+
+def _solve_pass(model, problem, warm, f, tris, start_from, discovery=False, resume=None):
     """One pass's projection, started from ``start_from`` (a surface and multiplier
     on the whole mesh, shifted into the cones) when given and the interior point is the
-    solver (:meth:`~femsand.models.variational.VariationalModel._solve_started`)."""
+    solver (:meth:`~femsand.models.variational.VariationalModel._solve_started`);
+    ``discovery``: stopped at :data:`DISCOVERY_LEVEL` (``residuals["status"]`` is then
+    ``"level"``); ``resume``: the state of such a stopped solve of the same problem,
+    carried on from its iterate."""
+    ipm = model.solver == "ipm" and "start" not in model.solver_options
+    if resume is not None:
+        start = (resume["x"], resume["s"].T, resume["z"].T)
+        return model._solve_started(problem, resume, start)
     start = None
-    if start_from is not None and model.solver == "ipm" and "start" not in model.solver_options:
+    if start_from is not None and ipm:
         x, lam = start_from
         start = shifted_start(problem, x[f], lam[tris], PASS_START_SHIFT)
-    return model._solve_started(problem, warm, start)
+    level = DISCOVERY_LEVEL if discovery and ipm and model.tol < DISCOVERY_LEVEL else None
+    return model._solve_started(problem, warm, start, stop_at=level)
 
 
 #: Local solves of the prediction with fewer free nodes than this go to Clarabel at
@@ -425,6 +442,7 @@ def step_steep(model, h, F, dt, warm):
     predicting = model.cover_prediction > 0
     start_from = None
     pre_iters = pre_solves = 0
+    pre_moved = False
     # the step's own climb predicted before its first pass, from the contact line and
     # the surface raised by the last step's rise (else the first pass solves with the
     # last step's bare set and only finds where the pile went)
@@ -447,10 +465,15 @@ def step_steep(model, h, F, dt, warm):
                 absorbed = np.where(predicted, absorbed, 0.0)
                 bare = predicted
                 seen.add(bare.tobytes())
+                pre_moved = True
+    # a first pass whose bare set no prediction moved will likely move it: it is
+    # solved to DISCOVERY_LEVEL only, and carried on to the tolerance if it does not
+    discovery, resume, resumed = not pre_moved, None, 0
     for npass in range(1, model.max_cover_passes + 1):
-        delivered, carried, _ = ss.route(bare, absorbed)
-        load = np.where(bare, 0.0, dt * F + carry) + delivered  # volumes of the step
-        covered = ~relaxed(model, bare)  # triangles bounded by k
+        if resume is None:
+            delivered, carried, _ = ss.route(bare, absorbed)
+            load = np.where(bare, 0.0, dt * F + carry) + delivered  # volumes of the step
+            covered = ~relaxed(model, bare)  # triangles bounded by k
         while True:
             held_mask = model._open_mask | bare
             if reg_mask is not None:
@@ -468,7 +491,7 @@ def step_steep(model, h, F, dt, warm):
             if warm.get("x") is None or np.shape(warm["x"]) != (f.size,):
                 warm["x"] = np.maximum(h[f], model.h0[f])
             try:
-                trial = _solve_pass(model, problem, warm, f, tris, start_from)
+                trial = _solve_pass(model, problem, warm, f, tris, start_from, discovery, resume)
             except ConvergenceError as exc:
                 if reg_mask is not None:  # the region's cut may be at fault: whole mesh
                     reg_mask, retries = None, retries + 1
@@ -481,7 +504,8 @@ def step_steep(model, h, F, dt, warm):
             h_try[f] = sol.x
             lam_try = np.zeros((S.area.size, 2))
             lam_try[tris] = sol.lam
-            if reg_mask is None:
+            stopped = sol.residuals.get("status") == "level"
+            if reg_mask is None or stopped:  # a stopped pass is certified once carried on
                 break
             # the certificate on the whole mesh: no reaction outside the region, every
             # covered triangle admissible
@@ -561,6 +585,10 @@ def step_steep(model, h, F, dt, warm):
             predicting = not np.array_equal(predicted, new_bare)
             new_bare = predicted
         same = np.array_equal(new_bare, bare)
+        discovery, resume = False, None
+        if stopped and same:  # the stopped pass left the bare set: on to the tolerance
+            resume, resumed = sol.state, resumed + 1
+            continue
         # the solvers' own noise in the reactions sets a floor (relative to the
         # volume under the surface): a step that moves nothing stops at once
         floor = 1e-10 * float(model._volumes @ np.abs(h_new))
@@ -641,7 +669,7 @@ def step_steep(model, h, F, dt, warm):
         volume_drift=drift,
         region_fraction=fraction,
         region_retries=retries,
-        cover_passes=npass,
+        cover_passes=npass - resumed,
         absorbed_mismatch=mismatch,
     )
     return h_new, lam_total, out, sol

@@ -414,12 +414,15 @@ class VariationalModel(EngineModel):
         tol: float | None = None,
         max_iter: int | None = None,
         start: tuple | None = None,
+        stop_at: float | None = None,
     ) -> ProjectionSolution:
         options = dict(self.solver_options)
         if max_iter is not None and self.solver == "ipm":
             options["max_iter"] = min(max_iter, options.get("max_iter", max_iter))
         if start is not None:
             options["start"] = start
+        if stop_at is not None:
+            options["stop_at"] = stop_at
         return BACKENDS[self.solver](
             problem, tol=self.tol if tol is None else tol, warm=warm, **options
         )
@@ -592,17 +595,17 @@ class VariationalModel(EngineModel):
         """:meth:`_solve_started` from :meth:`_shifted_previous`."""
         return self._solve_started(problem, warm, self._shifted_previous(problem, x, tris, warm))
 
-    def _solve_started(self, problem, warm, start):
+    def _solve_started(self, problem, warm, start, stop_at=None):
         """:meth:`_solve` from ``start`` (an interior-point start ``(x, s, z)``), from
         the solver's own start where ``start`` is None or failed to converge (the failed
-        attempt's iterations count)."""
+        attempt's iterations count); ``stop_at``: the interior point's early stop."""
         spent = 0
         if start is not None:
             try:
-                return self._solve(problem, warm, start=start)
+                return self._solve(problem, warm, start=start, stop_at=stop_at)
             except ConvergenceError as exc:  # the solver's own start below
                 spent = exc.iterations or 0
-        sol = self._solve(problem, warm)
+        sol = self._solve(problem, warm, stop_at=stop_at)
         sol.iterations += spent
         return sol
 
