@@ -255,15 +255,15 @@ def test_the_predicted_cover_saves_passes_and_keeps_the_answer():
     x, y = dom.mesh.p
     exact = analytic.hill(x, y, 0.2, S_HILL, R_HILL) - _hill(x, y)
     runs = {}
-    for layers in (2, 0):
+    for layers in (1, 0):
         model = fs.VariationalModel(dom, k=K, support=_hill, source=fs.PointSource((0, 0), 1.0))
         model.cover_prediction = layers
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             runs[layers] = (model, model.run(t_end=0.2, dt=0.05))
         _check(runs[layers][1], model)
-    pred, plain = runs[2][1], runs[0][1]
-    # measured: 8 passes against 19 in the 4 steps, L2 errors 2.52 % and 2.55 %
+    pred, plain = runs[1][1], runs[0][1]
+    # measured: 7 passes against 19 in the 4 steps, L2 errors 2.50 % and 2.55 %
     assert pred.cover_passes.sum() <= 0.6 * plain.cover_passes.sum()
     e_pred, e_plain = _l2_rel(dom, pred, exact), _l2_rel(dom, plain, exact)
     assert e_pred <= e_plain * (1 + 1e-2) and e_pred < 0.03

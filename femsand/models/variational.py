@@ -297,8 +297,12 @@ class VariationalModel(EngineModel):
     #: (:func:`femsand.models.steep_step.predict_cover`; 0 switches it off), and the
     #: solver tolerance of those local solves (a prediction, checked by the next pass;
     #: local problems under ``steep_step.PREDICTION_CLARABEL_BELOW`` free nodes go to
-    #: Clarabel at ``steep_step.PREDICTION_CLARABEL_TOL`` instead).
-    cover_prediction = 2
+    #: Clarabel at ``steep_step.PREDICTION_CLARABEL_TOL`` instead).  One layer: on the
+    #: hill of ``benchmarks/bench_steep.py`` the same passes as two at 8k and 18k
+    #: triangles (one more at 3k), its local solves 19 / 37 ms per step instead of
+    #: 27 / 48 at 8k / 18k, the steps 0.90 / 0.93 / 0.94x the time at 3k / 8k / 18k;
+    #: the pit 0.97-0.99x.
+    cover_prediction = 1
     cover_prediction_tol = 1e-3
     #: With ``cover_prediction``, also predict the covered set before the first pass of
     #: a step, from local solves around the pile's contact line with the surface outside
