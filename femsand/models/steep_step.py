@@ -320,10 +320,15 @@ PASS_START_SHIFT = 0.03
 
 #: Level at which the interior point stops a pass that is expected to change the bare
 #: set (:func:`_solve_pass`): the first pass of a step whose bare set no prediction
-#: moved.  On the hill of ``benchmarks/bench_steep.py`` (8k triangles, every pass of ten
-#: steps solved both ways) the bare sets after such a pass at 1e-4 were those after the
-#: full solve; a stopped pass that leaves the bare set as it was is carried on from its
-#: iterate to the model's tolerance (the iterates are those of the full solve).
+#: moved, and every pass of a step that began with no pile on the edge of the bare set,
+#: where the prediction is rough.  A stopped pass that leaves the bare set as it was is
+#: carried on from its iterate to the model's tolerance (the iterates are those of the
+#: full solve).  On the hill of ``benchmarks/bench_steep.py`` (8k triangles, every pass
+#: of ten steps solved both ways) the bare sets after a pass at 1e-4 were those after
+#: the full solve.  Ten steps of the hill: 520 / 669 / 814 -> 516 / 653 / 796
+#: iterations at 3k / 8k / 18k triangles for the first passes; the pit 409 / 700 / 1104
+#: -> 393 / 645 / 984, and with every pass of its first step stopped (14 at 18k)
+#: 1028 -> 941 (the prediction on one layer).
 DISCOVERY_LEVEL = 1e-4
 
 
@@ -466,7 +471,8 @@ def step_steep(model, h, F, dt, warm):
                 bare = predicted
                 seen.add(bare.tobytes())
                 pre_moved = True
-    # a first pass whose bare set no prediction moved will likely move it: it is
+    # a first pass whose bare set no prediction moved will likely move it (so will
+    # every pass of a step that began with no pile on the edge of the bare set): it is
     # solved to DISCOVERY_LEVEL only, and carried on to the tolerance if it does not
     discovery, resume, resumed = not pre_moved, None, 0
     for npass in range(1, model.max_cover_passes + 1):
@@ -585,7 +591,7 @@ def step_steep(model, h, F, dt, warm):
             predicting = not np.array_equal(predicted, new_bare)
             new_bare = predicted
         same = np.array_equal(new_bare, bare)
-        discovery, resume = False, None
+        discovery, resume = bool(wide), None  # in a fresh step every pass finds
         if stopped and same:  # the stopped pass left the bare set: on to the tolerance
             resume, resumed = sol.state, resumed + 1
             continue
