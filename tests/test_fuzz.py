@@ -5,7 +5,7 @@ unrelated exception."""
 import numpy as np
 import pytest
 import skfem
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial import Delaunay
 
@@ -170,6 +170,9 @@ def test_fuzzed_fields_sources_and_times(k, support, rate, center, t_end, dt):
     rate=st.one_of(st.just(0.0), st.floats(1e-3, 5.0)),
     open_side=st.sampled_from(["left", "all", "bottom"]),
 )
+# a bump whose bare set reaches the pass limit in the second step: the pass kept there
+# must be solved to the tolerance, whatever stopped early before it
+@example(slope=0.0, k=1.0, bump=2.0, center=(0.5, 0.5), rate=1.0, open_side="bottom")
 def test_fuzzed_steep_supports_are_valid_input(slope, k, bump, center, rate, open_side):
     # supports steeper than k are no longer bad input: they take the general model,
     # which must run and keep its invariants (volume, h >= h0, covered slopes <= k)

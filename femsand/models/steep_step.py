@@ -497,7 +497,9 @@ def step_steep(model, h, F, dt, warm):
             if warm.get("x") is None or np.shape(warm["x"]) != (f.size,):
                 warm["x"] = np.maximum(h[f], model.h0[f])
             try:
-                trial = _solve_pass(model, problem, warm, f, tris, start_from, discovery, resume)
+                # the last pass the limit allows is solved to the tolerance
+                stop = discovery and npass < model.max_cover_passes
+                trial = _solve_pass(model, problem, warm, f, tris, start_from, stop, resume)
             except ConvergenceError as exc:
                 if reg_mask is not None:  # the region's cut may be at fault: whole mesh
                     reg_mask, retries = None, retries + 1
@@ -602,6 +604,9 @@ def step_steep(model, h, F, dt, warm):
             break
         if not same:
             key = new_bare.tobytes()
+            if key in seen and stopped:  # the pass that is kept, to the tolerance
+                resume, resumed = sol.state, resumed + 1
+                continue
             if key in seen:
                 warnings.warn(
                     f"the bare set of a steep support cycles after {npass} passes "
