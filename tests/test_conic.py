@@ -25,6 +25,20 @@ def test_clarabel_kkt(case, request):
     check_kkt(prob, sol)
 
 
+def test_clarabel_settings_are_passed_on_and_checked(request, clarabel_refs):
+    case = CASES[0]
+    prob = request.getfixturevalue(case)
+    fast = {"equilibrate_enable": False, "iterative_refinement_enable": False}
+    sol = solve_clarabel(prob, tol=1e-8, settings=fast)
+    check_kkt(prob, sol)
+    ref = clarabel_refs[case]
+    assert np.max(np.abs(sol.x - ref.x)) <= 1e-3 * np.max(np.abs(ref.x))
+    with pytest.raises(ConvergenceError):  # the settings override the arguments
+        solve_clarabel(prob, max_iter=50, settings={"max_iter": 2})
+    with pytest.raises(ValueError, match="unknown Clarabel setting 'no_such'"):
+        solve_clarabel(prob, settings={"no_such": 1})
+
+
 @pytest.mark.parametrize("case", CASES)
 def test_ipm_agrees_with_clarabel(case, request, clarabel_refs):
     prob = request.getfixturevalue(case)

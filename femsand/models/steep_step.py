@@ -354,12 +354,13 @@ def _solve_pass(model, problem, warm, f, tris, start_from, discovery=False, resu
 #: Local solves of the prediction with fewer free nodes than this go to Clarabel at
 #: :data:`PREDICTION_CLARABEL_TOL`, larger ones to the model's solver at
 #: ``cover_prediction_tol``: on the local problems of the benchmark's hill (8k
-#: triangles) Clarabel took 1.2 / 2.8 / 5.1 / 7.7 / 10.5 / 22.7 ms at 10 / 46 / 102 /
-#: 140 / 195 / 251 free nodes, the interior point at 1e-3 4.7 / 6.9 / 7.3 / 10.2 /
-#: 10.1 / 19.1 ms (its fixed cost per iteration, about 0.7 ms of numpy calls, dominates
-#: there).  Hill runs, alternated in one process (median of the pairs): 3k triangles
-#: 0.83x, 8k 0.96x, 18k 0.98x the time with the interior point for every local solve,
-#: the pit at 8k 1.02x (a threshold of 300: 0.83 / 0.94 / 1.00x).
+#: triangles) Clarabel with its default settings took 1.2 / 2.8 / 5.1 / 7.7 / 10.5 /
+#: 22.7 ms at 10 / 46 / 102 / 140 / 195 / 251 free nodes, the interior point at 1e-3
+#: 4.7 / 6.9 / 7.3 / 10.2 / 10.1 / 19.1 ms (its fixed cost per iteration, about 0.7 ms
+#: of numpy calls, dominates there).  Hill runs, alternated in one process (median of
+#: the pairs): 3k triangles 0.83x, 8k 0.96x, 18k 0.98x the time with the interior point
+#: for every local solve, the pit at 8k 1.02x (a threshold of 300: 0.83 / 0.94 /
+#: 1.00x).
 PREDICTION_CLARABEL_BELOW = 150
 
 #: Clarabel's tolerance in the local solves of the prediction: the same bare sets and
@@ -369,6 +370,17 @@ PREDICTION_CLARABEL_BELOW = 150
 PREDICTION_CLARABEL_TOL = 1e-8
 
 
+#: Clarabel's settings in the local solves of the prediction: without its equilibration
+#: and iterative refinement.  On the local problems of the hill at 18k triangles (one
+#: layer): 1.3 / 4.1 / 6.3 ms at 0-50 / 50-150 / 150-250 free nodes instead of 1.8 / 6.9
+#: / 11.8 (9.4 instead of 13.1 iterations at 50-150 nodes; the local surfaces within
+#: 7e-7 of the others); the same passes on the hill and the pit, their ten steps 0.85 /
+#: 0.92 / 0.80x the time at 3k / 8k / 18k triangles (the interior point at 1e-3 took 10.0
+#: ms at 150-250 free nodes, 11.7 at 250-400, Clarabel 9.7; a threshold of 250 or 400
+#: instead of 150: no faster on the whole run).
+PREDICTION_CLARABEL_SETTINGS = {"equilibrate_enable": False, "iterative_refinement_enable": False}
+
+
 def _local_solve(model, problem):
     """A local solve of the prediction: Clarabel on small patches, the model's solver
     otherwise (see :data:`PREDICTION_CLARABEL_BELOW`).  Clarabel's ``AlmostSolved``
@@ -376,7 +388,12 @@ def _local_solve(model, problem):
     if problem.n < PREDICTION_CLARABEL_BELOW:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Clarabel AlmostSolved")
-            return solve_clarabel(problem, tol=PREDICTION_CLARABEL_TOL, max_iter=50)
+            return solve_clarabel(
+                problem,
+                tol=PREDICTION_CLARABEL_TOL,
+                max_iter=50,
+                settings=PREDICTION_CLARABEL_SETTINGS,
+            )
     return model._solve(
         problem,
         None,

@@ -28,6 +28,7 @@ def solve_clarabel(
     max_iter: int = 200,
     warm=None,
     verbose: bool = False,
+    settings: dict | None = None,
 ) -> ProjectionSolution:
     """Solve the projection step with the Clarabel conic interior-point solver.
 
@@ -55,6 +56,8 @@ def solve_clarabel(
         Clarabel has no warm start; accepted for a uniform backend signature.
     verbose : bool, optional
         Print Clarabel's iteration log.
+    settings : dict, optional
+        Further Clarabel settings by name (e.g. ``{"equilibrate_enable": False}``).
 
     Returns
     -------
@@ -92,16 +95,20 @@ def solve_clarabel(
     h[2::3] = area * problem.c[:, 1]
     cones = [clarabel.SecondOrderConeT(3)] * T
 
-    settings = clarabel.DefaultSettings()
-    settings.verbose = bool(verbose)
-    settings.max_iter = int(max_iter)
-    settings.tol_gap_abs = float(tol)
-    settings.tol_gap_rel = float(tol)
-    settings.tol_feas = float(tol)
-    settings.tol_ktratio = min(1e-6, float(tol) * 1e4)
+    chosen = clarabel.DefaultSettings()
+    chosen.verbose = bool(verbose)
+    chosen.max_iter = int(max_iter)
+    chosen.tol_gap_abs = float(tol)
+    chosen.tol_gap_rel = float(tol)
+    chosen.tol_feas = float(tol)
+    chosen.tol_ktratio = min(1e-6, float(tol) * 1e4)
+    for name, value in (settings or {}).items():
+        if not hasattr(chosen, name):
+            raise ValueError(f"unknown Clarabel setting {name!r}")
+        setattr(chosen, name, value)
 
     t0 = time.perf_counter()
-    solver = clarabel.DefaultSolver(P, q, A, h, cones, settings)
+    solver = clarabel.DefaultSolver(P, q, A, h, cones, chosen)
     sol = solver.solve()
     elapsed = time.perf_counter() - t0
     info = solver.get_info()
