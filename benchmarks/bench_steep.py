@@ -28,8 +28,9 @@ region, and whole mesh) and the largest balance error.
     python benchmarks/bench_steep.py --h 0.05 0.03 0.02 [--cases hill] [--repeat 3]
         [--steps 20 --t-end 0.4]
 
-``--repeat N`` runs every variant and the flat VI N times and reports the fastest (the
-machine is shared: the other runs only add noise).
+``--repeat N`` runs every variant and the flat VI N times, round after round through all
+of them, and reports the fastest run of each (the machine is shared: the other runs only
+add noise, and a slow spell falls on every variant alike).
 """
 
 from __future__ import annotations
@@ -88,15 +89,6 @@ class _KnownBare(fs.VariationalModel):
         return super().step(h, t, dt, warm)
 
 
-def one(dom, support, t_end, steps, region="auto", cover_prediction=None, repeat=1, known=None):
-    best = None
-    for _ in range(repeat):
-        res, model = _one(dom, support, t_end, steps, region, cover_prediction, known)
-        if best is None or res.step_seconds.mean() < best[0].step_seconds.mean():
-            best = (res, model)
-    return best
-
-
 def _one(dom, support, t_end, steps, region="auto", cover_prediction=None, known=None):
     cls = _Recording if known is None else _KnownBare
     model = cls(dom, k=1.0, support=support, source=fs.PointSource((0, 0), 1.0), region=region)
@@ -132,21 +124,22 @@ def main() -> None:
             for case in args.cases:
                 support, t_end = SUPPORTS[case]
                 t_end = args.t_end or t_end
-                runs, models = {}, {}
-                for name, kw in VARIANTS.items():
-                    runs[name], models[name] = one(
-                        dom, support, t_end, args.steps, repeat=args.repeat, **kw
-                    )
-                runs["known bare"], _ = one(
-                    dom,
-                    support,
-                    t_end,
-                    args.steps,
-                    repeat=args.repeat,
-                    known=models["default"].bare_sets,
-                )
-                flat, _ = one(dom, 0.0, t_end, args.steps, repeat=args.repeat)
-                whole, _ = one(dom, 0.0, t_end, args.steps, region="whole", repeat=args.repeat)
+                # the bare sets of the default run (the same in every run) for `known bare`
+                _, model = _one(dom, support, t_end, args.steps)
+                plan = {name: (support, kw) for name, kw in VARIANTS.items()}
+                plan["known bare"] = (support, dict(known=model.bare_sets))
+                plan["flat"] = (0.0, {})
+                plan["flat whole"] = (0.0, dict(region="whole"))
+                # the repeats go round the variants, so that a slow spell of the machine
+                # falls on all of them; the fastest run of each is kept
+                runs = {}
+                for _ in range(args.repeat):
+                    for name, (sup, kw) in plan.items():
+                        res, _ = _one(dom, sup, t_end, args.steps, **kw)
+                        best = runs.get(name)
+                        if best is None or res.step_seconds.mean() < best.step_seconds.mean():
+                            runs[name] = res
+                flat, whole = runs.pop("flat"), runs.pop("flat whole")
                 f, fw = flat.step_seconds.mean(), whole.step_seconds.mean()
                 for name, res in runs.items():
                     s = res.step_seconds.mean()
