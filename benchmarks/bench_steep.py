@@ -29,8 +29,9 @@ region, and whole mesh) and the largest balance error.
         [--steps 20 --t-end 0.4]
 
 ``--repeat N`` runs every variant and the flat VI N times, round after round through all
-of them, and reports the fastest run of each (the machine is shared: the other runs only
-add noise, and a slow spell falls on every variant alike).
+of them, and reports the fastest run of each (seconds per step) and the median over the
+rounds of each round's ratio to the flat VI (the machine is shared and has slow spells
+of minutes: a ratio within one round compares runs made a few seconds apart).
 """
 
 from __future__ import annotations
@@ -131,23 +132,23 @@ def main() -> None:
                 plan["flat"] = (0.0, {})
                 plan["flat whole"] = (0.0, dict(region="whole"))
                 # the repeats go round the variants, so that a slow spell of the machine
-                # falls on all of them; the fastest run of each is kept
-                runs = {}
+                # falls on a whole round; the ratios are taken within each round
+                runs, times = {}, {name: [] for name in plan}
                 for _ in range(args.repeat):
                     for name, (sup, kw) in plan.items():
                         res, _ = _one(dom, sup, t_end, args.steps, **kw)
-                        best = runs.get(name)
-                        if best is None or res.step_seconds.mean() < best.step_seconds.mean():
-                            runs[name] = res
-                flat, whole = runs.pop("flat"), runs.pop("flat whole")
-                f, fw = flat.step_seconds.mean(), whole.step_seconds.mean()
-                for name, res in runs.items():
-                    s = res.step_seconds.mean()
+                        runs[name] = res
+                        times[name].append(res.step_seconds.mean())
+                ft, fwt = np.array(times.pop("flat")), np.array(times.pop("flat whole"))
+                f, fw = ft.min(), fwt.min()
+                for name in times:
+                    res, t = runs[name], np.array(times[name])
+                    s, r, rw = t.min(), np.median(t / ft), np.median(t / fwt)
                     print(
                         f"{case:>5} {dom.ntriangles:>9} {name:>10} "
                         f"{res.iterations.mean():>8.1f} {res.cover_passes.mean():>7.2f} "
                         f"{int(res.cover_passes.max()):>4} {res.region_fraction.mean():>6.2f} "
-                        f"{s:>8.3f} {f:>11.3f} {s / f:>6.2f} {fw:>10.3f} {s / fw:>6.2f} "
+                        f"{s:>8.3f} {f:>11.3f} {r:>6.2f} {fw:>10.3f} {rw:>6.2f} "
                         f"{res.balance_error.max():>8.1e}",
                         flush=True,
                     )

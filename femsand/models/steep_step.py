@@ -302,11 +302,13 @@ def predict_cover(
 
 
 #: Rounds and layers of the prediction in a step that began with no pile on the edge of
-#: the bare set (:func:`step_steep`): twice the usual.  On the hill of
-#: ``benchmarks/bench_steep.py`` the first step covers 240-400 nodes of a bare face; with
-#: the usual 2 layers and 6 rounds its prediction from the first pass (all the sand at
-#: the foot) stopped short of them by 41 / 123 nodes at 8k / 18k triangles (3 / 4
-#: passes); 4 layers and 12 rounds: 2 / 3 passes.
+#: the bare set (:func:`step_steep`; elsewhere 6 rounds on ``cover_prediction``
+#: layers).  On the hill of ``benchmarks/bench_steep.py`` the first step covers 240-400
+#: nodes of a bare face; on 2 layers in 6 rounds its prediction from the first pass
+#: (all the sand at the foot) stopped short of them by 41 / 123 nodes at 8k / 18k
+#: triangles (3 / 4 passes), on 4 layers in 12 rounds 2 / 3 passes.  With one layer
+#: elsewhere, 2 or 3 layers here took 15 / 15-16 passes in the ten steps at 8k / 18k,
+#: 4 layers 14 / 14.
 FRESH_PREDICTION = {"layers": 4, "rounds": 12}
 
 
@@ -519,7 +521,7 @@ def step_steep(model, h, F, dt, warm):
                 trial = _solve_pass(model, problem, warm, f, tris, start_from, stop, resume)
             except ConvergenceError as exc:
                 if reg_mask is not None:  # the region's cut may be at fault: whole mesh
-                    reg_mask, retries = None, retries + 1
+                    reg_mask, retries, resume = None, retries + 1, None
                     continue
                 failure = exc
                 break
@@ -553,6 +555,7 @@ def step_steep(model, h, F, dt, warm):
             delta = 4.0 * delta if delta > 0 else 4.0 * model.domain.mesh_size
             grown = region.grow(mesh.p, mesh.t, reg_mask, delta) | ss.eligible
             reg_mask = None if retries >= 3 else _fits(grown, held_mask)
+            resume = None  # another problem: a stopped iterate does not carry over
         if failure is not None:
             # no admissible surface: the nodes without sand that are not bare yet are
             # the suspects (a cover reaching too far); hold them bare and try again
