@@ -118,6 +118,7 @@ def main() -> None:
         print(
             f"{'case':>5} {'triangles':>9} {'variant':>10} {'it/step':>8} {'passes':>7} "
             f"{'max':>4} {'region':>6} {'s/step':>8} {'flat s/step':>11} {'ratio':>6} "
+            f"{'range':>10} "
             f"{'flat whole':>10} {'ratio':>6} {'balance':>8}"
         )
         for h in args.h:
@@ -144,11 +145,13 @@ def main() -> None:
                 for name in times:
                     res, t = runs[name], np.array(times[name])
                     s, r, rw = t.min(), np.median(t / ft), np.median(t / fwt)
+                    lo, hi = (t / ft).min(), (t / ft).max()
                     print(
                         f"{case:>5} {dom.ntriangles:>9} {name:>10} "
                         f"{res.iterations.mean():>8.1f} {res.cover_passes.mean():>7.2f} "
                         f"{int(res.cover_passes.max()):>4} {res.region_fraction.mean():>6.2f} "
-                        f"{s:>8.3f} {f:>11.3f} {r:>6.2f} {fw:>10.3f} {rw:>6.2f} "
+                        f"{s:>8.3f} {f:>11.3f} {r:>6.2f} {f'{lo:.2f}-{hi:.2f}':>10} "
+                        f"{fw:>10.3f} {rw:>6.2f} "
                         f"{res.balance_error.max():>8.1e}",
                         flush=True,
                     )
