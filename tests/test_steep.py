@@ -6,11 +6,13 @@ import warnings
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 import femsand as fs
 from femsand import analytic
 from femsand.mesh.p1 import p1_space
-from femsand.models import steep
+from femsand.models import steep, steep_step
 
 S_PIT, S_HILL, R_HILL, K = 2.0, 2.0, 0.4, 1.0
 
@@ -291,3 +293,76 @@ def test_the_cover_predicted_before_the_first_pass_saves_passes():
     assert np.count_nonzero(pre.cover_passes == 1) >= 5
     e_pre, e_post = _l2_rel(dom, pre, exact), _l2_rel(dom, post, exact)
     assert e_pre <= e_post * (1 + 1e-2) and e_pre < 0.04
+
+
+def test_routing_matches_a_direct_solve_on_any_bare_set():
+    # the forward substitution in the order of decreasing support height against the
+    # sparse LU solve of x = a + P_BB x, on random bare subsets
+    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
+    S = p1_space(dom.mesh)
+    h0 = _hill(*dom.mesh.p)
+    open_mask = np.zeros(dom.nnodes, dtype=bool)
+    open_mask[dom.open_nodes] = True
+    ss = steep.classify(S, h0, np.full(S.area.size, K), open_mask)
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        bare = ss.eligible & (rng.random(dom.nnodes) < 0.7)
+        a = np.where(bare, rng.random(dom.nnodes), 0.0)
+        delivered, carried, through = ss.route(bare, a)
+        idx = np.flatnonzero(bare)
+        pos = np.full(dom.nnodes, -1)
+        pos[idx] = np.arange(idx.size)
+        inner = bare[ss.src] & bare[ss.dst]
+        P = sp.csc_matrix(
+            (ss.share[inner], (pos[ss.dst[inner]], pos[ss.src[inner]])), shape=(idx.size,) * 2
+        )
+        x = spla.spsolve((sp.identity(idx.size, format="csc") - P).tocsc(), a[idx])
+        np.testing.assert_allclose(through[idx], x, rtol=1e-12, atol=1e-14)
+        out = bare[ss.src] & ~bare[ss.dst]
+        want = np.bincount(ss.dst[out], ss.share[out] * through[ss.src[out]], dom.nnodes)
+        np.testing.assert_allclose(delivered, want, rtol=1e-12, atol=1e-14)
+        assert delivered.sum() == pytest.approx(a.sum(), rel=1e-12)
+
+
+def test_passes_stopped_at_the_discovery_level_give_the_same_answer(monkeypatch):
+    # a pass expected to move the bare set stops at gap 1e-4 and is carried on to the
+    # tolerance only if it does not: same bare sets and surfaces, fewer iterations
+    dom, model, fast = _run(0.05, _hill, 0.2, dt=0.05)
+    monkeypatch.setattr(steep_step, "DISCOVERY_LEVEL", 0.0)  # every pass to the tolerance
+    _, _, full = _run(0.05, _hill, 0.2, dt=0.05)
+    assert np.array_equal(fast.bare, full.bare)
+    np.testing.assert_array_equal(fast.cover_passes, full.cover_passes)
+    assert np.abs(fast.h - full.h).max() <= 1e-7 * full.h.max()
+    assert fast.iterations.sum() < full.iterations.sum()
+    _check(fast, model)
+
+
+def test_a_sliver_the_pile_reaches_is_left_bare():
+    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
+    model = fs.VariationalModel(dom, k=K, support=_hill, source=fs.PointSource((0, 0), 1.0))
+    bare = model.steep.eligible.copy()
+    node = np.flatnonzero(bare)[0]
+    new_bare = bare.copy()
+    new_bare[node] = False  # the pile reaches one node
+    level = np.full(dom.nnodes, -np.inf)
+    scale = 1.0
+    vol = model._volumes[node]
+    for rise, left in ((0.5e-5 / vol, True), (2e-5 / vol, False)):
+        level[node] = model.h0[node] + rise  # the sand it would hold: vol * rise
+        got = steep_step._leave_slivers(model, bare, new_bare, level, scale)
+        assert np.array_equal(got, bare if left else new_bare)
+    sink = new_bare.copy()
+    sink[np.flatnonzero(~bare & ~model._open_mask)[0]] = True  # a node uncovered too
+    level[node] = model.h0[node] + 0.5e-5 / vol
+    assert np.array_equal(steep_step._leave_slivers(model, bare, sink, level, scale), sink)
+
+
+def test_the_first_step_on_a_bare_face_needs_no_region_retry():
+    # the sand of the first step lands at the foot of the face, where no pile was: the
+    # region is grown around the landing nodes by the width of a band of the step's
+    # volume (without it one certificate failed here, and the next step solved for 64 %
+    # of the free nodes)
+    _, model, res = _run(0.03, _hill, 0.04, dt=0.02)
+    assert res.region_retries.max() == 0
+    assert res.region_fraction.max() < 0.4
+    _check(res, model)
