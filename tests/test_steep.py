@@ -172,13 +172,18 @@ def test_a_steep_support_refuses_the_consistent_mass():
     fs.VariationalModel(dom, k=K, support=lambda x, y: 0.5 * K * x, mass="consistent")
 
 
-def test_routing_conserves_and_descends():
-    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
+def _hill_support(h):
+    """The disk of mesh size ``h`` and the SteepSupport of the hill on it."""
+    dom = fs.Domain.disk(1.0, h=h, points=[(0.0, 0.0)])
     S = p1_space(dom.mesh)
-    h0 = _hill(*dom.mesh.p)
     open_mask = np.zeros(dom.nnodes, dtype=bool)
     open_mask[dom.open_nodes] = True
-    ss = steep.classify(S, h0, np.full(S.area.size, K), open_mask)
+    return dom, steep.classify(S, _hill(*dom.mesh.p), np.full(S.area.size, K), open_mask)
+
+
+def test_routing_conserves_and_descends():
+    dom, ss = _hill_support(0.1)
+    h0 = _hill(*dom.mesh.p)
     assert np.all(h0[ss.dst] < h0[ss.src])
     np.testing.assert_allclose(np.bincount(ss.src, ss.share, dom.nnodes)[ss.eligible], 1.0)
     a = np.where(ss.eligible, 1.0, 0.0)
@@ -298,12 +303,7 @@ def test_the_cover_predicted_before_the_first_pass_saves_passes():
 def test_routing_matches_a_direct_solve_on_any_bare_set():
     # the forward substitution in the order of decreasing support height against the
     # sparse LU solve of x = a + P_BB x, on random bare subsets
-    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
-    S = p1_space(dom.mesh)
-    h0 = _hill(*dom.mesh.p)
-    open_mask = np.zeros(dom.nnodes, dtype=bool)
-    open_mask[dom.open_nodes] = True
-    ss = steep.classify(S, h0, np.full(S.area.size, K), open_mask)
+    dom, ss = _hill_support(0.1)
     rng = np.random.default_rng(7)
     for _ in range(3):
         bare = ss.eligible & (rng.random(dom.nnodes) < 0.7)
