@@ -531,20 +531,24 @@ def step_steep(model, h, F, dt, warm):
             h_try[f] = sol.x
             lam_try = np.zeros((S.area.size, 2))
             lam_try[tris] = sol.lam
+            # reaction of every row: zero on the free ones, minus the absorbed volume on
+            # the bare ones, minus the outflow on the open boundary (and, on a region,
+            # what the pass would push across its cut)
+            moved = M @ (h_try - h)
+            reaction = (
+                moved
+                - np.where(bare, dt * F, load)
+                + S.Gx.T @ (S.area * lam_try[:, 0])
+                + S.Gy.T @ (S.area * lam_try[:, 1])
+            )
             stopped = sol.residuals.get("status") == "level"
             if reg_mask is None or stopped:  # a stopped pass is certified once carried on
                 break
             # the certificate on the whole mesh: no reaction outside the region, every
             # covered triangle admissible
-            reaction = (
-                M @ (h_try - h)
-                - np.where(bare, dt * F, load)
-                + S.Gx.T @ (S.area * lam_try[:, 0])
-                + S.Gy.T @ (S.area * lam_try[:, 1])
-            )
             cut = ~reg_mask & ~held_mask
             leak = float(np.abs(reaction[cut]).sum())
-            scale_c = vol_scale + float(np.abs(M @ (h_try - h)).sum())
+            scale_c = vol_scale + float(np.abs(moved).sum())
             kc = np.where(covered, model.k, np.inf)
             ok = diagnostics.max_slope_ratio(S, h_try, kc) <= 1.0 + 1e-7
             if ok and leak <= 1e-8 * max(scale_c, 1e-300):
@@ -578,16 +582,8 @@ def step_steep(model, h, F, dt, warm):
         warm = dict(sol.state)
         solved = bare  # the bare set of this pass's surface
         h_new, lam = h_try, lam_try
-        # reaction of every row: zero on the free ones, minus the absorbed volume on
-        # the bare ones, minus the outflow on the open boundary
-        reaction = (
-            M @ (h_new - h)
-            - np.where(bare, dt * F, load)
-            + S.Gx.T @ (S.area * lam[:, 0])
-            + S.Gy.T @ (S.area * lam[:, 1])
-        )
         got = np.where(bare, -reaction, 0.0)
-        scale = vol_scale + float(np.abs(got).sum()) + float(np.abs(M @ (h_new - h)).sum())
+        scale = vol_scale + float(np.abs(got).sum()) + float(np.abs(moved).sum())
         transit = np.where(bare, got + carry - absorbed, 0.0)
         mismatch = float(np.abs(transit).sum())
         level = np.empty(n)
@@ -614,7 +610,9 @@ def step_steep(model, h, F, dt, warm):
             new_bare = predicted
         same = np.array_equal(new_bare, bare)
         discovery, resume = bool(wide), None  # in a fresh step every pass finds
-        if stopped and same:  # the stopped pass left the bare set: on to the tolerance
+        if stopped and (same or new_bare.tobytes() in seen):
+            # the stopped pass left the bare set, or it is the one a cycle keeps: on to
+            # the tolerance
             resume, resumed = sol.state, resumed + 1
             continue
         # the solvers' own noise in the reactions sets a floor (relative to the
@@ -624,9 +622,6 @@ def step_steep(model, h, F, dt, warm):
             break
         if not same:
             key = new_bare.tobytes()
-            if key in seen and stopped:  # the pass that is kept, to the tolerance
-                resume, resumed = sol.state, resumed + 1
-                continue
             if key in seen:
                 warnings.warn(
                     f"the bare set of a steep support cycles after {npass} passes "
