@@ -69,8 +69,8 @@ def main() -> None:
                 print(
                     f"{case:>5} {h:>5} {dom.ntriangles:>9} {err:>8.4f} {order:>6} "
                     f"{res.balance_error.max():>8.1e} {res.max_slope_ratio.max() - 1:>23.1e} "
-                    f"{res.min_thickness.min():>9.1e} {res.cover_passes.mean():>6.2f} "
-                    f"{int(res.cover_passes.max()):>4}",
+                    f"{res.min_thickness.min():>9.1e} {res.passes.mean():>6.2f} "
+                    f"{int(res.passes.max()):>4}",
                     flush=True,
                 )
         support, t_end, exact_f = CASES["hill"]

@@ -142,17 +142,44 @@ def test_clarabel_gives_the_same_general_model():
     assert np.array_equal(res.bare, ref.bare)
 
 
-def test_a_step_that_does_not_settle_raises_and_keeps_the_last_good_step(tmp_path):
+def test_a_step_that_does_not_settle_is_retried_shorter():
     dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
     model = fs.VariationalModel(dom, k=K, support=_pit, source=fs.PointSource((0, 0), 1.0))
-    model.stepper.max_passes = 1
+    model.stepper.max_passes = 2
+    res = model.run(t_end=0.1, dt=0.05)
+    # the first step of 0.05 needs more than two passes: it was taken in shorter steps
+    assert res.rejected >= 1 and res.times[1] < 0.05
+    assert res.times[-1] == pytest.approx(0.1)
+    _check(res, model)
+
+
+def test_a_step_that_never_settles_raises_and_keeps_the_last_good_step(tmp_path):
+    from femsand.models.projection_step import Unsettled
+
+    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
+    model = fs.VariationalModel(dom, k=K, support=_pit, source=fs.PointSource((0, 0), 1.0))
+    step, calls = model.step, []
+
+    def never_after_first(h, t, dt, warm=None):
+        calls.append(t)
+        if t > 0:
+            raise Unsettled("the passes of the step did not settle", residual=1.0, iterations=1)
+        return step(h, t, dt, warm)
+
+    model.step = never_after_first
     ck = tmp_path / "ck.npz"
-    with pytest.raises(fs.ConvergenceError, match=r"step 1 .*did not settle in 1"):
-        model.run(t_end=0.1, dt=0.05, checkpoint=str(ck))
-    # nothing unsettled was kept: the checkpoint holds the state before the step
-    model.stepper.max_passes = 40
-    res = model.run(t_end=0.1, dt=0.05, resume=str(ck))
-    assert res.accepted == 2
+    with pytest.raises(fs.ConvergenceError, match="did not settle"):
+        model.run(t_end=0.2, dt=0.05, checkpoint=str(ck))
+    # one good step, then the second tried at halved lengths until the retries ran out
+    assert calls.count(0.0) == 1 and len(calls) == 2 + model.max_unsettled_retries
+    # nothing unsettled was kept: the checkpoint holds the state after the good step,
+    # and the resumed run goes on from there with the step length it had reached
+    del model.step
+    res = model.run(t_end=0.2, dt=0.05, resume=str(ck))
+    np.testing.assert_allclose(
+        res.times[:3], [0.0, 0.05, 0.05 + 0.05 / 2**model.max_unsettled_retries]
+    )
+    assert res.times[-1] == pytest.approx(0.2)
     _check(res, model)
 
 
@@ -194,7 +221,7 @@ def test_routing_conserves_and_descends():
     h0 = _hill(*dom.mesh.p)
     src, dst, share = ss._routing[:3]
     assert np.all(h0[dst] < h0[src])
-    np.testing.assert_allclose(np.bincount(src, share, dom.nnodes)[ss.eligible], 1.0)
+    np.testing.assert_allclose(np.bincount(src, share, dom.nnodes)[ss.routable], 1.0)
     bare = ss.faces
     a = np.where(bare, 1.0, 0.0)
     delivered, carried, through = ss.route(bare, a)
@@ -222,7 +249,8 @@ def test_routing_matches_a_direct_solve_on_any_bare_set():
         out = bare[src] & ~bare[dst]
         want = np.bincount(dst[out], share[out] * through[src[out]], dom.nnodes)
         np.testing.assert_allclose(delivered, want, rtol=1e-12, atol=1e-14)
-        assert delivered.sum() == pytest.approx(a.sum(), rel=1e-12)
+        stuck = bare & ~ss.routable  # no way on
+        assert delivered.sum() == pytest.approx(a.sum() - through[stuck].sum(), rel=1e-12)
 
 
 def test_resumed_steep_run_repeats_the_uninterrupted_one(tmp_path):
@@ -311,7 +339,7 @@ def test_a_pile_on_a_sloped_support_holds_no_node_below_it():
         source=fs.PointSource((0.2, 0.1), 1.0),
     )
     res = model.run(t_end=0.4, dt=0.05)
-    assert not model.faces.steep.any() and res.bare.any()
+    assert not model.faces.steep.any() and (~model.covered()).any()
     _check(res, model)
 
 

@@ -107,7 +107,7 @@ def test_sloped_support_stays_below_and_above():
 
 
 @pytest.mark.filterwarnings("ignore:Clarabel AlmostSolved")
-@pytest.mark.parametrize("solver, tol", [("alg2", 1e-9), ("ipm", 1e-10), ("al", 1e-9)])
+@pytest.mark.parametrize("solver, tol", [("alg2", 1e-11), ("ipm", 1e-10), ("al", 1e-9)])
 @pytest.mark.parametrize("case", ["open-point", "walls-disk", "support-mixed"])
 def test_solvers_agree_with_clarabel(solver, tol, case):
     if case == "open-point":

@@ -22,11 +22,15 @@ Both transfers change the load of the next pass; the passes go on until the tran
 they imply are those they were solved with (to :attr:`ProjectionStep.transfer_tol` of
 the step's volume scale) and the bare set no longer changes.  Then no sand is created
 or lost beyond the solver's residual: the volume measured from the surface matches the
-inflow minus the outflow.  A node that would end below the support becomes bare and
-stays bare for the rest of the step; a bare node a pile reaches is covered.  A step
-whose passes do not settle within :attr:`ProjectionStep.max_passes` raises
-:class:`~femsand.errors.ConvergenceError`; so does one whose measured balance, slopes or
-thickness fail the final checks.
+inflow minus the outflow.  A node that would end below the support becomes bare; a
+bare node a pile reaches is covered (at most :attr:`ProjectionStep.max_covers` times in
+a step).  A covered node that would then sink is *loose* instead: free, with the
+triangles where it is no thicker than it sank by relaxed as a bare node's (the contact
+line of a pile, which P1 cannot place inside a triangle); a bare node that a pile still
+reaches when it may not be covered again is loose with all its triangles relaxed.  A
+step whose passes do not settle within :attr:`ProjectionStep.max_passes` raises
+:class:`Unsettled` (the model retries it shorter); one whose measured balance, slopes
+or thickness fail the final checks raises :class:`~femsand.errors.ConvergenceError`.
 
 The passes are solved on the active region of the step when the model's
 ``region="auto"`` allows (:class:`femsand.models.region.ActiveRegion`), with every bare
@@ -39,6 +43,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from femsand.analysis import diagnostics
 from femsand.errors import ConvergenceError
@@ -47,7 +52,12 @@ from femsand.models.region import ActiveRegion
 from femsand.models.steep import SteepSupport, reached, spilled
 from femsand.solvers.projection import ProjectionProblem, ProjectionSolution
 
-__all__ = ["Anderson", "ProjectionStep", "StepResult", "debits"]
+__all__ = ["Anderson", "ProjectionStep", "StepResult", "Unsettled", "debits"]
+
+
+class Unsettled(ConvergenceError):
+    """The passes of a step did not settle: a shorter step moves the contact lines
+    less and may."""
 
 
 def debits(space, deficit: np.ndarray, lam: np.ndarray) -> np.ndarray:
@@ -132,8 +142,9 @@ class StepResult:
         The last pass's solution (its ``state`` starts the next step); ``iterations``
         and ``linear_solves`` count every pass.
     record : dict
-        ``passes``, ``region_fraction``, ``region_retries`` and ``balance`` (the
-        measured volume change minus inflow plus outflow).
+        ``passes``, ``region_fraction``, ``region_retries``, ``balance`` (the
+        measured volume change minus inflow plus outflow) and ``min_outflow`` (the
+        smallest outflow of an open node: the solver's noise where negative).
     """
 
     h: np.ndarray
@@ -158,20 +169,33 @@ class ProjectionStep:
     max_passes = 40
     #: How often a node may be covered in one step (it may become bare again after each:
     #: the bare set cannot cycle for ever).
-    max_covers = 3
+    max_covers = 2
     #: The passes settle when the transfers they imply differ from those they were
-    #: solved with by at most this share of the step's volume scale (L1).
-    transfer_tol = 5e-10
+    #: solved with by at most this share of the step's volume scale (its inflow and the
+    #: sand lying on the support; L1), and what of that would stay in the pile by at
+    #: most 1e-7 of the pile's volume.  The multiplier, and with it the reactions of
+    #: held nodes, is known only to the solver's accuracy, so this cannot be much
+    #: tighter; what is left leaves through the open boundary or thickens (thins) the
+    #: pile by that share without another solve, so that no sand is lost.
+    transfer_tol = 1e-6
     #: A free node below its support by more than this share of the height scale
-    #: becomes bare; above it (the solver's own error) it is put on the support and the
-    #: volume taken back where its flux delivered it.
+    #: becomes bare (or loose); above it (the solver's own error) it is put on the
+    #: support, the volume taken from the pile by the same share everywhere.
     below_tol = 1e-8
-    #: A measured balance beyond this share of the step's volume scale is an error.
+    #: A measured balance beyond this share of the step's volume scale (or ten times
+    #: the solver's tolerance, if larger: the residual it leaves on the free rows) is
+    #: an error.
     balance_tol = 1e-9
     #: A held node's reaction below minus this share of the step's volume scale (or 100
     #: times the solver's tolerance, if larger) is sand it gave without having it; above,
     #: the solver's noise in the multiplier (an outflow per node is never below it).
     deficit_tol = 1e-9
+
+    #: Called after every pass with a dict of its figures (``pass``, ``iterations``,
+    #: ``bare``, ``loose``, ``covered``, ``new_bare``, ``new_loose``, ``contact``,
+    #: ``new_contact``, ``spilled``, ``deepest``, ``mismatch``, ``scale``, ``deficit``,
+    #: ``absorbed``), or None.
+    trace = None
 
     def __init__(self, model):
         self.model = model
@@ -180,6 +204,8 @@ class ProjectionStep:
         self.region: ActiveRegion | None = None
         self.lam_prev: np.ndarray | None = None
         self.bare: np.ndarray | None = None
+        self.loose: np.ndarray | None = None
+        self.contact_tris: np.ndarray | None = None  # the last step's contact triangles
         self.spill: np.ndarray | None = None  # the flux part of the last absorbed volumes
         self._cache: dict = {}
 
@@ -194,9 +220,12 @@ class ProjectionStep:
         kn = np.full(n, np.inf)
         np.minimum.at(kn, S.mesh.t.ravel(), np.tile(k, 3))
         self.k_node = kn
-        # a new configuration keeps the bare nodes that may still be bare
-        old = self.bare if self.bare is not None and self.bare.shape == (n,) else support.faces
-        self.bare = old & support.eligible
+        # a new configuration keeps the bare and loose nodes that may still be
+        kept = self.bare is not None and self.bare.shape == (n,)
+        self.bare = (self.bare if kept else support.faces) & support.eligible
+        self.loose = (
+            (self.loose if kept else np.zeros(n, dtype=bool)) & support.eligible & ~self.bare
+        )
         self.region = None
         if m.region == "auto":
             share = 0.75 if support.steep.any() else 0.5
@@ -204,6 +233,12 @@ class ProjectionStep:
                 S.mesh.p, S.mesh.t, self.volumes, float(k.min()), m.domain.mesh_size, share
             )
         self.fresh = True  # a new admissible set: the next step on the whole mesh
+        # the open boundary's facets as a graph
+        e = m.domain.mesh.facets[:, m.domain.open_facets]
+        A = sp.csr_matrix(
+            (np.ones(2 * e.shape[1]), (np.r_[e[0], e[1]], np.r_[e[1], e[0]])), shape=(n, n)
+        )
+        self._boundary_adjacency = A
 
     def begin_run(self) -> None:
         """Forget what an earlier run left: the steep faces are bare."""
@@ -212,6 +247,7 @@ class ProjectionStep:
         if self.region is not None:
             self.region.reset()
         self.bare = self.support.faces.copy()
+        self.loose, self.contact_tris = np.zeros_like(self.bare), None
 
     def memory(self) -> dict:
         """What a checkpoint keeps so that a resumed run repeats the uninterrupted one."""
@@ -219,6 +255,7 @@ class ProjectionStep:
         if self.lam_prev is not None:
             mem["region_lam"] = self.lam_prev
         mem["bare"] = self.bare
+        mem["loose"] = self.loose
         if self.spill is not None:
             mem["spill"] = self.spill
         return mem
@@ -232,27 +269,42 @@ class ProjectionStep:
         bare = memory.get("bare")
         if bare is not None:
             self.bare = np.asarray(bare, dtype=bool) & self.support.eligible
+        loose = memory.get("loose")
+        if loose is not None:
+            self.loose = np.asarray(loose, dtype=bool) & self.support.eligible & ~self.bare
         spill = memory.get("spill")
         self.spill = None if spill is None else np.asarray(spill, dtype=float)
 
     # ------------------------------------------------------------------ problems
-    def bounds(self, bare: np.ndarray, tris: np.ndarray | None = None) -> np.ndarray:
+    def bounds(
+        self, bare: np.ndarray, contact: np.ndarray | None = None, tris: np.ndarray | None = None
+    ) -> np.ndarray:
         """The slope bound of the triangles ``tris`` (all for None): ``k``, or
-        :attr:`SteepSupport.relaxed` on a triangle with a node in ``bare`` and on a
-        steep one with an open node."""
+        :attr:`SteepSupport.relaxed` on a triangle with a node in ``bare``, on a
+        ``contact`` triangle (:meth:`contact`) and on a steep one with an open node."""
         sel = slice(None) if tris is None else tris
         t = self.space.mesh.t[:, sel]
         ss = self.support
         relaxed = bare[t].any(axis=0) | (ss.steep[sel] & self.open[t].any(axis=0))
+        if contact is not None:
+            relaxed |= contact[sel]
         return np.where(relaxed, ss.relaxed[sel], self.k[sel])
 
-    def _problem(self, bare: np.ndarray, region: np.ndarray | None):
+    def contact(self, loose, bare, h, thin) -> np.ndarray:
+        """The triangles that a pile's contact line crosses at a ``loose`` node in the
+        surface ``h`` (its thickness at most ``thin``, per node) and that no ``bare``
+        node relaxes already, shape (T,) of bool."""
+        t = self.space.mesh.t
+        at = loose & (h - self.model.h0 <= thin)
+        return at[t].any(axis=0) & ~bare[t].any(axis=0)
+
+    def _problem(self, bare, contact, region):
         """The projection with the open and ``bare`` nodes at ``h0`` on the region (its
-        other nodes held at their old height): ``(problem, f, held_nodes, tris, MfD,
-        GxD, GyD)``, the problem without its ``b`` and ``c``.  The last one is kept, so
-        that the passes and steps with the same sets reuse it (and the solver its
-        factorisation)."""
-        key = bare.tobytes() + (b"" if region is None else region.tobytes())
+        other nodes held at their old height), bounded by :meth:`bounds`: ``(problem,
+        f, held_nodes, tris, MfD, GxD, GyD)``, the problem without its ``b`` and ``c``.
+        The last one is kept, so that the passes and steps with the same sets reuse it
+        (and the solver its factorisation)."""
+        key = bare.tobytes() + contact.tobytes() + (b"" if region is None else region.tobytes())
         if self._cache.get("key") == key:
             return self._cache["value"]
         S, m = self.space, self.model
@@ -271,7 +323,7 @@ class ProjectionStep:
             Gy=Gy,
             c=np.zeros((tris.size, 2)),
             area=S.area[tris],
-            k=self.bounds(bare, tris),
+            k=self.bounds(bare, contact, tris),
             coords=S.mesh.p[:, f].T,
         )
         value = (problem, f, held_nodes, tris, MfD, GxD, GyD)
@@ -292,13 +344,68 @@ class ProjectionStep:
         v = base + self.volumes * (h - self.model.h0)
         return np.where(nodes, np.clip(v, 0.0, None), 0.0)
 
-    def _split(self, rho, scale):
-        """The reactions as ``(absorbed, deficit)``: a reaction more negative than
-        :attr:`deficit_tol` of the volume scale is a deficit (taken back where its flux
-        went); above that it is the solver's noise and stays with the node, signed (a
-        bare node routes it, an open node reports it as its outflow)."""
-        drain = rho < -max(self.deficit_tol, 100 * self.model.tol) * scale
+    def _split(self, rho, bare, scale):
+        """The reactions as ``(absorbed, deficit)``: the reactions of the open nodes
+        shared along the open boundary (:meth:`_along_boundary`); a reaction more
+        negative than :attr:`deficit_tol` of the volume scale that is left (a bare node,
+        or an open one whose part of the boundary let nothing out) is a deficit, taken
+        back where its flux went; above that it is the solver's noise and stays with the
+        node, signed (a bare node routes it, an open node reports it as its outflow)."""
+        rho = np.where(self.open, self._along_boundary(np.where(self.open, rho, 0.0)), rho)
+        drain = (bare | self.open) & (rho < -self._drain_tol(scale))
         return np.where(drain, 0.0, rho), np.where(drain, -rho, 0.0)
+
+    def _drain_tol(self, scale):
+        """The reaction below minus which a held node gives sand it does not have."""
+        return max(self.deficit_tol, 100 * self.model.tol) * scale
+
+    def _along_boundary(self, out):
+        """The outflow of the open nodes with what some of them took in (P1's constant
+        flux on a triangle with a corner on the open boundary can draw on it) taken from
+        the nearest nodes along the open boundary that let sand out: the same total, no
+        node negative where its part of the boundary let out more than it took in."""
+        from scipy.sparse.csgraph import dijkstra
+
+        out = out.copy()
+        # every round a negative node takes from its nearest node that let sand out:
+        # that node is then empty or the negative one settled
+        for _ in range(int(self.open.sum()) + 1):
+            neg = np.flatnonzero(self.open & (out < 0))
+            pos = self.open & (out > 0)
+            if neg.size == 0 or not pos.any():
+                break
+            dist = dijkstra(self._boundary_adjacency, unweighted=True, indices=neg)
+            dist[:, ~pos] = np.inf
+            near = np.argmin(dist, axis=1)
+            found = np.isfinite(dist[np.arange(neg.size), near])
+            if not found.any():
+                break
+            neg, near = neg[found], near[found]
+            short = -out[neg]
+            asked = np.bincount(near, weights=short, minlength=out.size)
+            give = np.divide(np.minimum(asked, out), asked, out=np.zeros_like(out), where=asked > 0)
+            out -= asked * give
+            np.add.at(out, neg, short * give[near])
+        return out
+
+    def _strip(self, fresh, bare, loose, covers, base, h, thin):
+        """The steep nodes ``fresh`` made bare: they hold no sand until a pile reaches
+        them (counted with the covers, so that the bare set cannot cycle).  Returns the
+        new ``(bare, loose, contact, transfer)``, the transfers from the source and sand
+        of the bare nodes."""
+        covers += fresh
+        bare, loose = bare | fresh, loose & ~fresh
+        contact = self.contact(loose, bare, h, thin)
+        transfer = self._transfers(bare, self._known(bare, base, h), None, None)
+        return bare, loose, contact, transfer
+
+    def _rest(self, bare, rest):
+        """Where the transfers ``rest`` that a settled pass implies beyond those it was
+        solved with go: ``(leaves, kept)``, what leaves at each open node (its positive
+        part there, after the routing of the bare nodes') and the volume that stays."""
+        rest = np.where(bare, 0.0, rest) + self.support.route(bare, rest)[0]
+        leaves = np.where(self.open, np.clip(rest, 0.0, None), 0.0)
+        return leaves, float(rest.sum() - leaves.sum())
 
     def _transfers(self, bare, absorbed, deficit, lam):
         """The loads a pass implies: the ``absorbed`` volumes of the bare nodes routed
@@ -308,16 +415,6 @@ class ProjectionStep:
         if deficit is not None and deficit.any():
             out -= debits(self.space, deficit, lam)
         return out
-
-    def _squeeze(self, bare):
-        """``bare`` with the eligible nodes none of whose triangles is bounded by ``k``
-        made bare too: nothing bounds their height by a pile's slope, so they would hold
-        sand that should run on."""
-        t = self.space.mesh.t
-        bound_k = ~(bare[t].any(axis=0) | (self.support.steep & self.open[t].any(axis=0)))
-        some = np.zeros(bare.size, dtype=bool)
-        some[t[:, bound_k].ravel()] = True
-        return bare | (self.support.eligible & ~self.open & ~some)
 
     # ------------------------------------------------------------------ the step
     def step(self, h: np.ndarray, F: np.ndarray, dt: float, warm: dict | None) -> StepResult:
@@ -329,8 +426,14 @@ class ProjectionStep:
         vol = float(np.abs(base).sum())
         scale_h = max(float(np.ptp(h0)), float(np.max(h - h0)), 1e-300)
         eps = 1e-6 * scale_h  # thickness below which a node counts as bare
+        # the volume scale of the step: what comes in and what lies there to move
+        scale = vol + float(self.volumes @ np.clip(h - h0, 0.0, None))
         covers = np.zeros(n, dtype=np.int64)  # how often each node was covered
-        bare = self._squeeze(self.bare & (h - h0 <= eps))
+        loosened = np.zeros(n, dtype=bool)  # the nodes that were loose in the step
+        thin = np.full(n, eps)  # a loose node thinner than this is on the contact line
+        bare = self.bare & (h - h0 <= eps)
+        loose = self.loose & (h - h0 <= eps) & ~bare
+        contact = self.contact(loose, bare, h, thin)
         # what the bare nodes take in: their source and sand, and the flux the last
         # step's piles spilled onto them, routed
         known = self._known(bare, base, h)
@@ -342,36 +445,37 @@ class ProjectionStep:
             if not (self.region.seed.any() or (base > 0).any() or bare.any()):
                 return self._stationary(h)
             reg = self.region.first(
-                np.where(bare, 0.0, base + transfer), vol, self.open | bare, bare
+                np.where(bare, 0.0, base + transfer), vol, self.open | bare, bare | loose
             )
         self.fresh = False
         retries = iters = solves = 0
-        prev = None  # (bare, region, h, lam, state) of the last pass
+        prev = None  # (problem, h, lam, state) of the last pass
         accel = Anderson()
+        changed, last_mismatch = 0, np.inf
+        seen, cycling = set(), False  # the sets of the passes, and whether they recur
         for npass in range(1, self.max_passes + 1):
             held = self.open | bare
             load = base + transfer
             if reg is not None:
-                # the region must hold every node the step loads, and every bare node
-                add = (((load != 0) & ~held) | bare) & ~reg[0]
+                # the region must hold every node the step loads, and every held node
+                add = (((load != 0) & ~held) | bare | loose) & ~reg[0]
                 if add.any():
                     reg = self.region.grown(reg[0], reg[1], held, add=add, volume=vol)
             while True:
                 mask, reg_delta = (None, 0.0) if reg is None else reg
-                built = self._problem(bare, mask)
+                built = self._problem(bare, contact, mask)
                 problem, f, held_nodes, tris = built[:4]
                 h_held = np.where(held[held_nodes], h0[held_nodes], h[held_nodes])
                 problem = self._at(built, h, h_held, load)
                 try:
-                    sol = self._solve(problem, f, tris, h, warm, prev, bare, mask)
+                    sol = self._solve(problem, built, h, warm, prev, held, mask)
                 except ConvergenceError as exc:
                     iters += exc.iterations or 0
                     if reg is not None:  # the region's cut may be at fault: whole mesh
                         reg, retries = None, retries + 1
                         continue
-                    # no admissible surface: a cover joins held nodes more than k
-                    # apart; the steep nodes hold no sand until a pile reaches them
-                    fresh = ~held & ss.eligible & ss.faces & (covers < self.max_covers)
+                    # no admissible surface: a cover joins held nodes more than k apart
+                    fresh = ~held & ss.faces
                     if not fresh.any():
                         raise ConvergenceError(
                             f"{exc} (pass {npass}: the sand cover of the steep support "
@@ -379,12 +483,10 @@ class ProjectionStep:
                             residual=exc.residual,
                             iterations=iters,
                         ) from exc
-                    covers += fresh
-                    bare = bare | fresh
-                    held = self.open | bare
-                    transfer = self._transfers(
-                        bare, np.where(bare, self._known(bare, base, h), 0.0), None, None
+                    bare, loose, contact, transfer = self._strip(
+                        fresh, bare, loose, covers, base, h, thin
                     )
+                    held = self.open | bare
                     load, prev, warm = base + transfer, None, None
                     continue
                 iters += sol.iterations
@@ -400,50 +502,111 @@ class ProjectionStep:
                     + S.Gx.T @ (S.area * lam[:, 0])
                     + S.Gy.T @ (S.area * lam[:, 1])
                 )
+                bound = self.bounds(bare, contact)
                 if reg is None:
                     break
-                ok = diagnostics.max_slope_ratio(S, h_try, self.bounds(bare)) <= 1.0 + 1e-7
-                scale = vol + float(np.abs(M @ (h_try - h)).sum())
-                if ActiveRegion.certified(reaction, ~reg[0] & ~held, scale, ok):
+                ok = diagnostics.max_slope_ratio(S, h_try, bound) <= 1.0 + 1e-7
+                moved = vol + float(np.abs(M @ (h_try - h)).sum())
+                if ActiveRegion.certified(reaction, ~reg[0] & ~held, moved, ok):
                     break
                 retries += 1
                 reg = None
                 if retries < ActiveRegion.max_retries:
                     reg = self.region.grown(mask, reg_delta, held)
             warm = None  # only the first pass starts from the last step
-            prev = (bare, mask, h_try, lam, sol.state)
+            prev = (built, h_try, lam, sol.state)
             rho = np.where(held, -reaction, 0.0)
-            scale = vol + float(np.abs(rho).sum()) + float(self.volumes @ np.abs(h_try - h))
-            absorbed, deficit = self._split(rho, scale)
+            absorbed, deficit = self._split(rho, bare, scale)
             implied = self._transfers(bare, absorbed, deficit, lam)
             mismatch = float(np.abs(implied - transfer).sum())
             # the bare set: nodes that would end below the support become bare, bare
-            # nodes a pile reaches are covered
+            # nodes a pile reaches are covered; a covered node that would sink is
+            # *loose* for the step: free, its triangles relaxed as a bare node's while
+            # it is no thicker than it sank by when they were not (P1's error at the
+            # contact line); a loose node that sinks with all its triangles relaxed is
+            # bare
             scale_h = max(scale_h, float(np.max(h_try - h0)))
             sink = ~held & ss.eligible & (h_try - h0 < -self.below_tol * scale_h)
-            cover = reached(ss, self.k_node, bare & (covers < self.max_covers), h_try, h0, eps)
+            can = covers < self.max_covers
+            cover = reached(ss, self.k_node, bare & can, h_try, h0, eps)
+            # a bare node with no lower neighbour that sand reaches cannot pass it on
+            stuck = np.where(bare & ~ss.routable, ss.route(bare, absorbed)[2], 0.0)
+            cover |= can & (stuck > self.deficit_tol * scale)
             covers += cover
-            spill = spilled(ss, self.k_node, held, ~held & ss.eligible & ~sink, h_try, h0)
-            sink |= spill
-            new_bare = self._squeeze((bare & ~cover) | sink)
-            if np.array_equal(new_bare, bare):
-                if mismatch <= self.transfer_tol * scale:
+            # a bare node a pile still reaches when it may not be covered again is a
+            # pocket: loose (once), its triangles relaxed whatever its thickness
+            pocket = reached(ss, self.k_node, bare & ~can & ~loosened, h_try, h0, eps)
+            loosened |= pocket
+            spill = spilled(ss, self.k_node, held, ~held & ss.routable & ~sink, h_try, h0)
+            loosen = sink & ~loose & (covers > 0) & ~loosened
+            loosened |= loosen
+            t = S.mesh.t
+            tight = np.zeros(n, dtype=bool)
+            tight[t[:, bound < ss.relaxed].ravel()] = True  # relaxing would loosen them
+            drop = sink & ((~loose & ~loosen) | (loose & ~tight))
+            new_bare = (bare & ~cover & ~pocket) | drop | spill
+            new_loose = (loose | loosen | pocket) & ~new_bare
+            thin = np.where(new_loose & sink, np.maximum(thin, h0 - h_try), thin)
+            thin[pocket] = np.inf
+            new_contact = self.contact(new_loose, new_bare, h_try, thin)
+            if cycling:  # the contact triangles only grow
+                new_contact |= contact & ~new_bare[t].any(axis=0)
+            key = new_bare.tobytes() + new_contact.tobytes()
+            cycling |= key in seen
+            seen.add(key)
+            if self.trace is not None:
+                self.trace(
+                    {
+                        "pass": npass,
+                        "iterations": sol.iterations,
+                        "bare": int(bare.sum()),
+                        "loose": int(loose.sum()),
+                        "covered": int(cover.sum()),
+                        "new_bare": int((new_bare & ~bare).sum()),
+                        "new_loose": int((new_loose & ~loose).sum()),
+                        "contact": int(contact.sum()),
+                        "new_contact": int((new_contact != contact).sum()),
+                        "spilled": int(spill.sum()),
+                        "deepest": float(np.min(h_try - h0, initial=0.0, where=~held)),
+                        "mismatch": mismatch,
+                        "scale": scale,
+                        "deficit": float(deficit.sum()),
+                        "absorbed": float(absorbed[bare].sum()),
+                    }
+                )
+            if (
+                np.array_equal(new_bare, bare)
+                and np.array_equal(new_contact, contact)
+                and not sink.any()
+            ):
+                total = abs(self._rest(bare, implied - transfer)[1])
+                pile = float(self.volumes @ np.where(held, 0.0, np.clip(h_try - h0, 0.0, None)))
+                lost = float(np.abs(stuck).sum())
+                if (
+                    mismatch + lost <= self.transfer_tol * scale
+                    and total + lost <= 1e-7 * pile + 1e-12 * scale
+                ):
                     break
+                if mismatch > last_mismatch:  # the extrapolation overshot: start again
+                    accel.reset()
+                last_mismatch = mismatch
                 transfer = accel.next(transfer, implied)
                 continue
             accel.reset()
-            # another bare set: its transfers from this pass's reactions where they
-            # stay held, and from the source and sand of the nodes that just became bare
-            keep = (self.open | new_bare) & held
+            last_mismatch = np.inf
+            changed = np.count_nonzero(new_bare != bare) + np.count_nonzero(new_contact != contact)
+            # other held sets: the transfers from this pass's reactions where nodes stay
+            # bare, and from the source and sand of the nodes that just became bare (the
+            # deficits of a pass whose nodes dug are not those of the next one)
             fresh = new_bare & ~bare
             est = np.where(new_bare & bare, absorbed, self._known(fresh, base, h))
-            transfer = self._transfers(new_bare, est, np.where(keep, deficit, 0.0), lam)
-            bare = new_bare
+            transfer = self._transfers(new_bare, est, None, None)
+            bare, loose, contact = new_bare, new_loose, new_contact
         else:
-            raise ConvergenceError(
+            raise Unsettled(
                 f"the passes of the step did not settle in {self.max_passes}: the "
                 f"transfers they imply differ by {mismatch:.3e} of a volume scale of "
-                f"{scale:.3e}, {np.count_nonzero(new_bare != bare)} bare nodes still change",
+                f"{scale:.3e}, {changed} bare nodes and contact triangles still change",
                 residual=mismatch / max(scale, 1e-300),
                 iterations=iters,
             )
@@ -457,34 +620,57 @@ class ProjectionStep:
             load=load,
             spill=spill,
             scale=scale,
+            residual=implied - transfer,
+            absorbed=absorbed,
+            loose=loose,
+            contact=contact,
+            stuck=float(stuck.sum()),
         )
         return self._finish(h, h_try, lam, rho, carried, base, dt, sol, bare, reg, info)
 
-    def _solve(self, problem, f, tris, h, warm, prev, bare, mask):
+    def _solve(self, problem, built, h, warm, prev, held, mask):
         """A pass's projection: the first from the last step's state (or the old surface
         and multiplier where the unknowns differ), a pass of the same problem from the
-        last pass's state (only the load changed), another from the last pass's surface
-        and multiplier."""
+        last pass's state (only the load changed, and from the solver's own start if
+        that fails), another from the last pass's surface and multiplier."""
+        f, tris = built[1], built[3]
         m = self.model
         if problem.n == 0:  # every node held: nothing to solve
             return ProjectionSolution(
                 x=np.zeros(0), lam=np.zeros((problem.ntri, 2)), iterations=0, linear_solves=0
             )
         if prev is None:
-            if m._nested is not None and mask is None and not bare.any():
+            if m._nested is not None and mask is None and not (held & ~self.open).any():
                 try:
                     return m._solve_nested(problem, warm, h)
                 except ConvergenceError:
                     pass  # the run's own warm start below
             start = None if self.lam_prev is None else (self.lam_prev[tris], 0.1)
             return m._solve_pass(problem, warm, f, h, start)
-        p_bare, p_mask, p_h, p_lam, p_state = prev
-        same_region = (p_mask is None and mask is None) or (
-            p_mask is not None and mask is not None and np.array_equal(p_mask, mask)
-        )
-        if same_region and np.array_equal(p_bare, bare):
-            return m._solve_pass(problem, p_state, f, h, None)
+        p_built, p_h, p_lam, p_state = prev
+        if p_built is built:
+            try:
+                return m._solve_pass(problem, p_state, f, h, None)
+            except ConvergenceError as exc:
+                spent = exc.iterations or 0
+            sol = m._solve_pass(problem, None, f, h, None)
+            sol.iterations += spent
+            return sol
         return m._solve_pass(problem, None, f, h, (p_lam[tris], 0.03), surface=p_h)
+
+    def _spread(self, h, volume, held):
+        """``h`` with ``volume`` added to (or taken from) its pile on the free nodes by
+        the same share of the thickness everywhere (at nodes without sand as they are,
+        where there is no pile)."""
+        if volume == 0.0:
+            return h
+        h0 = self.model.h0
+        u = np.where(held, 0.0, np.clip(h - h0, 0.0, None))
+        pile = float(self.volumes @ u)
+        if pile > abs(volume):
+            return h + u * (volume / pile)
+        free = ~held
+        return h + np.where(free, volume / float(self.volumes[free].sum()), 0.0)
 
     def _stationary(self, h):
         """A step in which nothing loads and nothing moved: the old (admissible) surface
@@ -493,7 +679,7 @@ class ProjectionStep:
         sol = ProjectionSolution(
             x=np.zeros(0), lam=zero, iterations=0, linear_solves=0, residuals={}, state={}
         )
-        record = dict(passes=0, region_fraction=0.0, region_retries=0, balance=0.0)
+        record = dict(passes=0, region_fraction=0.0, region_retries=0, balance=0.0, min_outflow=0.0)
         return StepResult(h.copy(), zero, np.zeros_like(h), sol, record)
 
     def _finish(self, h, h_new, lam, rho, carried, base, dt, sol, bare, reg, info):
@@ -503,24 +689,28 @@ class ProjectionStep:
         m, S = self.model, self.space
         h0 = m.h0
         held = self.open | bare
+        # the transfers the last pass implies beyond those it was solved with (at most
+        # transfer_tol of the volume scale): what reaches the open boundary leaves, the
+        # rest (and what the open boundary would give) thickens or thins the pile by
+        # the same share everywhere (no slope moves by more than that share of its own)
+        leaves, kept = self._rest(bare, info["residual"])
+        kept += info["stuck"]  # what bare nodes with no lower neighbour could not pass on
+        h_new = self._spread(h_new, kept, held)
         u = h_new - h0
         thin = ~held & (u < 0)
         if thin.any():
             # the solver's error below the support (at most below_tol of the height
-            # scale): those nodes on it, the pile thinned by the same share everywhere
+            # scale): those nodes on it, the volume taken from the pile as above
             lift = float(self.volumes[thin] @ -u[thin])
-            pile = np.clip(u, 0.0, None)
-            held_vol = float(self.volumes @ pile)
-            u = np.where(thin, 0.0, u) * (1.0 - lift / held_vol if held_vol > lift else 1.0)
-            h_new = h0 + u
+            h_new = self._spread(np.where(thin, h0, h_new), -lift, held)
         out = np.zeros_like(h)
-        out[self.open] = self._split(rho, info["scale"])[0][self.open]
+        out[self.open] = (info["absorbed"] + leaves)[self.open]
         inflow = float(base.sum())
         change = float(self.volumes @ (h_new - h))
         balance = change - inflow + float(out.sum())
         scale = max(float(self.volumes @ np.abs(h_new - h0)), float(np.abs(base).sum()))
         floor = 64 * np.finfo(float).eps * float(self.volumes @ (np.abs(h_new) + np.abs(h)))
-        if not abs(balance) <= self.balance_tol * scale + floor:
+        if not abs(balance) <= max(self.balance_tol, 10 * m.tol) * scale + floor:
             raise ConvergenceError(
                 f"the step's measured volume balance misses by {balance:.3e} of a volume "
                 f"of {scale:.3e} (volume change {change:.6e}, inflow {inflow:.6e}, outflow "
@@ -534,7 +724,7 @@ class ProjectionStep:
                 f"the step's surface lies {-np.min(h_new - h0):.3e} below the support",
                 iterations=info["iters"],
             )
-        ratio = diagnostics.max_slope_ratio(S, h_new, self.bounds(bare))
+        ratio = diagnostics.max_slope_ratio(S, h_new, self.bounds(bare, info["contact"]))
         if not ratio <= 1.0 + 1e-6:
             raise ConvergenceError(
                 f"the {m.solver} solver reported success but a triangle is steeper than "
@@ -546,6 +736,7 @@ class ProjectionStep:
         if self.region is not None:
             self.region.learn(lam, info["load"], info["retries"], self.open)
         self.lam_prev, self.bare, self.spill = lam, bare, info["spill"]
+        self.loose, self.contact_tris = info["loose"], info["contact"]
         fraction = 1.0
         if reg is not None:
             fraction = np.count_nonzero(reg[0] & ~held) / max(np.count_nonzero(~held), 1)
@@ -555,5 +746,6 @@ class ProjectionStep:
             region_fraction=fraction,
             region_retries=info["retries"],
             balance=balance,
+            min_outflow=float(out[self.open].min()) if self.open.any() else 0.0,
         )
         return StepResult(h_new, lam_total, out, sol, record)

@@ -9,18 +9,17 @@ quasi-variational inequality):
 * on a bare steep face (:math:`h = h_0`, :math:`|\nabla h_0| > k`) grains run down
   without stopping, along the steepest descent of the support.
 
-Discretisation (P1, one implicit step, :mod:`femsand.models.projection_step`).  A node
-that is not on the open boundary and has a lower edge neighbour is *eligible*: it may
-be **bare**.  A bare node is held at ``h0``, and whatever reaches it during the step (its
-source, the sand it held, the flux of its triangles) is its *absorbed* volume: it runs
-down the support's descending edges (each lower neighbour gets a share in proportion to
-the P1 two-point flux of :math:`-\nabla h_0` through the dual facet of the edge),
-through further bare nodes, to the first node that is not bare, which receives it as a
-load of the same step (:meth:`SteepSupport.route`).  The nodes of the triangles steeper
-than ``k`` are bare at the start of a run; elsewhere a node becomes bare when a step's
-answer would put it below the support: P1's constant flux on a triangle that a pile's
-contact line crosses draws on the triangle's bare corner, on any support that is not
-flat.
+Discretisation (P1, one implicit step, :mod:`femsand.models.projection_step`). A node
+that is not on the open boundary is *eligible*: it may be **bare**. A bare node is held
+at ``h0``, and whatever reaches it during the step (its source, the sand it held, the
+flux of its triangles) is its *absorbed* volume: it runs down the support's descending
+edges (each lower neighbour gets a share in proportion to the P1 two-point flux of
+:math:`-\nabla h_0` through the dual facet of the edge), through further bare nodes, to
+the first node that is not bare, which receives it as a load of the same step
+(:meth:`SteepSupport.route`). The nodes of the triangles steeper than ``k`` are bare at
+the start of a run; elsewhere a node becomes bare when a step's answer would put it
+below the support: P1's constant flux on a triangle that a pile's contact line crosses
+draws on the triangle's bare corner, on any support that is not flat.
 
 A triangle is bounded by ``k`` unless it has a bare node, or is steeper than ``k`` and
 has a node on the open boundary: such a triangle holds the contact line of a pile on
@@ -31,9 +30,10 @@ moves.  A pile above a bare node spills onto it once its thickness rises by ``k`
 the triangle.
 
 The bare set is found in every step, starting from the previous step's: a bare node a
-pile reaches is covered (:func:`reached`); an eligible node that would lie below the
-support, or whose triangles all have a held node, becomes bare and stays bare for the
-rest of the step.
+pile reaches is covered (:func:`reached`), and so is a bare node without a lower
+neighbour that sand reaches (it could not pass it on); a node that would lie below the
+support becomes bare, and so does one that nothing supports from below
+(:func:`spilled`).
 
 The flux on a bare face is the routed volume: an edge ``i -> j`` that carries the
 volume ``f`` during the step contributes :math:`f (x_j - x_i) / \tau` to
@@ -80,9 +80,13 @@ class SteepSupport:
         :math:`|\\nabla h_0| + k`: the slope bound of a triangle with a bare node (and
         of a steep one with an open node).
     eligible : ndarray of bool (N,)
-        Nodes that may be bare: not on the open boundary, with a lower edge neighbour.
+        Nodes that may be bare: those not on the open boundary.
+    routable : ndarray of bool (N,)
+        Eligible nodes with a lower edge neighbour: sand they absorb runs on.  (A bare
+        node without one, on a flat top, is only held where it would dig: what reaches
+        it covers it.)
     faces : ndarray of bool (N,)
-        Eligible nodes of steep triangles: bare at the start of a run.
+        Routable nodes of steep triangles: bare at the start of a run.
     edges : ndarray of int (2, E)
         Mesh edges (the facets of the mesh), ``length`` their lengths.
     """
@@ -101,18 +105,19 @@ class SteepSupport:
         drop = h0[e[0]] - h0[e[1]]
         lower[e[0][drop > 0]] = True
         lower[e[1][drop < 0]] = True
-        self.eligible = lower & ~open_mask
+        self.eligible = ~open_mask
+        self.routable = lower & ~open_mask
         steep_node = np.zeros(self.nnodes, dtype=bool)
         steep_node[mesh.t[:, self.steep].ravel()] = True
-        self.faces = steep_node & self.eligible
+        self.faces = steep_node & self.routable
 
     @cached_property
     def _routing(self):
         """``(src, dst, share, edge, edge_weight, descent)``: the routes of every
-        eligible node (:func:`_routes`), the mesh edge of each, the sharing of an edge
+        routable node (:func:`_routes`), the mesh edge of each, the sharing of an edge
         flux among its triangles and the nodes by decreasing support height."""
         space, n, edges = self.space, self.nnodes, self.edges
-        src, dst, share = _routes(space, self.h0, self.eligible)
+        src, dst, share = _routes(space, self.h0, self.routable)
         lo, hi = np.minimum(edges[0], edges[1]), np.maximum(edges[0], edges[1])
         keys = lo.astype(np.int64) * n + hi
         order = np.argsort(keys)
@@ -136,8 +141,9 @@ class SteepSupport:
         (``P`` the routing shares; every route descends, so with the bare nodes
         numbered by decreasing support height ``I - P_BB`` is unit lower triangular
         and the solve is one forward substitution), and returns the volume delivered
-        to every node that is not bare, shape (N,), the volume carried by every
-        route, shape (R,), and the throughput, shape (N,).
+        to every node that is not bare, shape (N,), the volume carried by every route,
+        shape (R,), and the throughput, shape (N,) (a bare node that is not routable
+        passes nothing on).
         """
         n = self.nnodes
         a = np.where(bare, absorbed, 0.0)
@@ -158,7 +164,7 @@ class SteepSupport:
         through = np.zeros(n)
         through[idx] = x
         flow = w * through[src]
-        delivered = np.bincount(dst[~inner], weights=flow[~inner], minlength=n)
+        delivered = np.bincount(dst[~inner], weights=flow[~inner], minlength=n).astype(float)
         carried[np.flatnonzero(on)] = flow
         return delivered, carried, through
 

@@ -31,7 +31,7 @@ from femsand.mesh.domain import Domain
 from femsand.mesh.p1 import P1Space, p1_space
 from femsand.models import steep
 from femsand.models.node_set import node_set_problem
-from femsand.models.projection_step import ProjectionStep
+from femsand.models.projection_step import ProjectionStep, Unsettled
 from femsand.run.engine import EngineModel, StepOutcome
 from femsand.run.events import Configuration
 from femsand.run.results import RunResult
@@ -107,6 +107,9 @@ class VariationalResult(RunResult):
     passes : ndarray of int (S,)
         Passes of each step (:mod:`femsand.models.projection_step`): 1 unless its bare
         set moved or sand ran over bare nodes whose flux the first pass did not know.
+    min_outflow : ndarray (S,)
+        The smallest outflow of an open-boundary node in each step (negative only by
+        the solver's noise in the multiplier).
     bare : ndarray of bool (N,)
         Nodes held bare at the final time (supports steeper than ``k``; all False
         otherwise).
@@ -136,6 +139,7 @@ class VariationalResult(RunResult):
     region_fraction: np.ndarray = field(default_factory=lambda: np.zeros(0))
     region_retries: np.ndarray = field(default_factory=lambda: np.zeros(0))
     passes: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    min_outflow: np.ndarray = field(default_factory=lambda: np.zeros(0))
     bare: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
@@ -479,6 +483,7 @@ class VariationalModel(EngineModel):
         """Forget the warm start, the active region and the bare set an earlier run
         left."""
         self._warm = None
+        self._unsettled = 0
         if self._nested is not None:
             self._nested.reset()
         self.stepper.begin_run()
@@ -488,9 +493,23 @@ class VariationalModel(EngineModel):
         ntri = self.space.area.size
         return {"h": self.h0.copy(), "flux": np.zeros((ntri, 2))}
 
+    #: Times in a row a step whose passes do not settle is retried shorter (by the
+    #: engine) before its error is raised.
+    max_unsettled_retries = 4
+
     def advance(self, state: dict, t: float, dt: float, estimate: bool = False) -> StepOutcome:
-        """One step for the run engine (warm-started from the previous one)."""
-        h, lam, out, sol = self.step(state["h"], t, dt, self._warm)
+        """One step for the run engine (warm-started from the previous one); a step
+        whose passes do not settle is handed back unconverged, to be retried shorter."""
+        try:
+            h, lam, out, sol = self.step(state["h"], t, dt, self._warm)
+        except Unsettled as exc:
+            self._unsettled = getattr(self, "_unsettled", 0) + 1
+            if self._unsettled > self.max_unsettled_retries:
+                raise
+            return StepOutcome(
+                state=state, converged=False, residual=exc.residual, iterations=exc.iterations
+            )
+        self._unsettled = 0
         self._warm = dict(sol.state)
         return StepOutcome(
             state={"h": h, "flux": -lam / dt},
@@ -504,6 +523,7 @@ class VariationalModel(EngineModel):
                 "region_fraction": sol.residuals["region_fraction"],
                 "region_retries": sol.residuals["region_retries"],
                 "passes": sol.residuals["passes"],
+                "min_outflow": sol.residuals["min_outflow"],
             },
         )
 
@@ -529,8 +549,9 @@ class VariationalModel(EngineModel):
 
     def covered(self) -> np.ndarray:
         """Triangles whose slope is bounded by ``k`` now: all but those with a bare
-        node and the steep ones with an open node (see :mod:`femsand.models.steep`)."""
-        return self.stepper.bounds(self.stepper.bare) == self.k
+        node, those a pile's contact line crosses at a loose node and the steep ones
+        with an open node (see :mod:`femsand.models.steep`)."""
+        return self.stepper.bounds(self.stepper.bare, self.stepper.contact_tris) == self.k
 
     def record(self, state: dict) -> dict:
         """Diagnostics of a time level, measured from its surface: the volume above the
@@ -569,7 +590,7 @@ class VariationalModel(EngineModel):
     def restore_solver_memory(self, memory: dict) -> None:
         """Take back what :meth:`solver_memory` gave a checkpoint."""
         memory = dict(memory)
-        mine = ("region_seed", "region_halo", "region_lam", "bare", "spill")
+        mine = ("region_seed", "region_halo", "region_lam", "bare", "loose", "spill")
         self.stepper.restore({k: memory.pop(k) for k in mine if k in memory})
         for k in [k for k in memory if k.startswith("steep_")]:
             memory.pop(k)  # memory of earlier versions of the general model
