@@ -11,7 +11,7 @@ Run:  python examples/avalanche.py
 import numpy as np
 
 import femsand as fs
-from femsand.cli import bundled_mesh
+from femsand.io.bundled import bundled_mesh
 
 
 def main(out="out", small=False):

@@ -6,7 +6,7 @@ Run:  python examples/bin_walls.py
 """
 
 import femsand as fs
-from femsand.cli import bundled_mesh
+from femsand.io.bundled import bundled_mesh
 
 
 def main(out="out", small=False):

@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import femsand as fs  # noqa: E402
-from femsand.cli import bundled_mesh  # noqa: E402
+from femsand.io.bundled import bundled_mesh  # noqa: E402
 
 
 def main(

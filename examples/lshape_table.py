@@ -8,7 +8,7 @@ Run:  python examples/lshape_table.py
 """
 
 import femsand as fs
-from femsand.cli import bundled_mesh
+from femsand.io.bundled import bundled_mesh
 
 
 def main(out="out", small=False):

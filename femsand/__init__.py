@@ -41,7 +41,9 @@ from femsand.inputs.sources import (
     TimeWindow,
     UniformSource,
 )
+from femsand.io.bundled import bundled_mesh
 from femsand.mesh.domain import Domain
+from femsand.mesh.grid import grid_domain
 from femsand.models.bcre import BCREModel, BCREResult
 from femsand.models.variational import VariationalModel, VariationalResult
 from femsand.run.cluster import sweep
@@ -55,6 +57,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Domain",
+    "grid_domain",
+    "bundled_mesh",
     "VariationalModel",
     "VariationalResult",
     "BCREModel",

@@ -10,28 +10,9 @@ import time
 import warnings
 from pathlib import Path
 
-__all__ = ["main", "bundled_mesh"]
+from femsand.io.bundled import bundled_mesh
 
-
-def bundled_mesh(name: str) -> Path:
-    """Path of a mesh shipped with femsand (``disk``, ``table``, ``bin``, ``lshape``,
-    ``plate_hole``)."""
-    import importlib.util
-
-    folders = [Path(__file__).resolve().parents[1] / "meshes"]  # a source checkout
-    try:
-        spec = importlib.util.find_spec("femsand.meshes")  # an installed package
-    except ModuleNotFoundError:
-        spec = None
-    if spec is not None:
-        folders = [Path(p) for p in (spec.submodule_search_locations or [])] + folders
-    for folder in folders:
-        path = folder / f"{name}.msh"
-        if path.is_file():
-            return path
-    raise FileNotFoundError(
-        f"no bundled mesh named {name!r} (looked in {', '.join(map(str, folders))})"
-    )
+__all__ = ["main"]
 
 
 def _demo(args: argparse.Namespace) -> int:

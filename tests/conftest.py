@@ -46,7 +46,7 @@ name = "bin"
 @pytest.fixture
 def case(tmp_path):
     """The bin case written to ``tmp_path / "bin.toml"``."""
-    from femsand.cli import bundled_mesh
+    from femsand.io.bundled import bundled_mesh
 
     p = tmp_path / "bin.toml"
     p.write_text(BIN_CASE.format(mesh=bundled_mesh("bin").as_posix()))

@@ -1,6 +1,7 @@
 import numpy as np
 
-from femsand.cli import bundled_mesh, main
+from femsand.cli import main
+from femsand.io.bundled import bundled_mesh
 
 
 def test_info_prints_parts(capsys):

@@ -6,7 +6,8 @@ import pytest
 import femsand as fs
 from femsand import analytic
 from femsand.analysis.refinement import refinement_study
-from femsand.cli import bundled_mesh, main
+from femsand.cli import main
+from femsand.io.bundled import bundled_mesh
 
 
 def _roof(x, y, t):

@@ -205,8 +205,7 @@ class Domain:
         The bundled bin ``[0, 2] x [0, 1]``, open at the top:
 
         >>> import femsand as fs
-        >>> from femsand.cli import bundled_mesh
-        >>> bin_ = fs.Domain.from_file(bundled_mesh("bin"))
+        >>> bin_ = fs.Domain.from_file(fs.bundled_mesh("bin"))
         >>> bin_
         Domain(997 nodes, 1872 triangles, 40 open / 80 wall facets)
         >>> round(bin_.area, 12), sorted(bin_.groups)
