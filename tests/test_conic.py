@@ -259,3 +259,7 @@ def test_shifted_start_is_interior_and_checks_its_shapes():
     assert sol.residuals["warm_start"] == "given" and sol.residuals["status"] == "solved"
     with pytest.raises(ValueError, match="shape"):
         shifted_start(problem, np.zeros(problem.n + 1), lam)
+    # a load that is round-off next to the multiplier still gives an interior start
+    tiny = dataclasses.replace(problem, b=1e-18 * problem.b)
+    x, s, z = shifted_start(tiny, rng.normal(size=problem.n), 1e3 * lam)
+    assert np.all(s[0] > np.hypot(s[1], s[2])) and np.all(z[0] > np.hypot(z[1], z[2]))

@@ -296,24 +296,17 @@ def solve_ipm(
         solution pushed into the interior by ``warm_shift``, if its dual residual is below
         ``warm_shift_max`` and at most 1 % of its cones are off-centre (nearly degenerate
         cones, critical slope with almost no flux, make it a poor start); a stored iterate
-        of a higher level; the cold start.  Measured on 20-step growth runs (iterations per
-        step, mean): walled bin 23.8 -> 14.9 (4k triangles), 37.1 -> 19.4 (16k), 58.6 ->
-        30.9 (65k); open disc 12.6 -> 11.4, 12.9 -> 10.3, 16.6 -> 13.0; no step took more
-        iterations than with the cold start.  ``True``: start from ``warm["x"]`` alone (the
-        previous surface, feasible but on the boundary of many cones, was measured to cost
-        4-5 more iterations than the cold start).  ``False``: always the cold start.
+        of a higher level; the cold start (``benchmarks/bench_conic.py`` measures it
+        against the cold start on growth runs).  ``True``: start from ``warm["x"]`` alone
+        (the previous surface, feasible but on the boundary of many cones: more
+        iterations than the cold start).  ``False``: always the cold start.
     warm_levels : tuple of float, optional
         Relative gaps at which the iterate is stored for the next solve: the first iterate
         whose relative gap and residuals are all below each level (one copy of ``x`` and
-        ``z`` per level: 30 MB on 1M triangles).  On the 20-step walled-bin runs the
-        3e-4 iterate starts the late steps, once the pile changes by less than about
-        1e-3 per step: iterations per step 14.9 -> 14.8 / 19.4 -> 18.4 / 31.6 -> 29.6
-        at 4k / 16k / 65k triangles against ``(1e-2, 1e-3)``; levels of 1e-1 and 3e-2
-        made poor starts (51 iterations on a 16k-triangle step the cold start takes in
-        24), 1e-4 never passed the ``warm_kappa`` test; the disc, started from shifted
-        solutions, is unchanged.  Single-precision copies cost a 16k-triangle bin run
-        1.6 iterations per step (nearly degenerate cones no longer pass the interior
-        test).
+        ``z`` per level).  The finest level starts the late steps of a run, once the pile
+        changes little per step; coarser levels start the early ones (levels chosen on
+        the walled-bin growth runs of ``benchmarks/bench_conic.py``; the figures are in
+        the numerics notes of the documentation).
     warm_kappa : float, optional
         A stored iterate of level ``L`` is a start if its dual residual for the new problem
         is below ``warm_kappa * L``.
@@ -350,8 +343,8 @@ def solve_ipm(
         Centrality correctors per iteration (Gondzio): the complementarity of a trial
         step 1.5 times longer is aimed, eigenvalue by eigenvalue of each cone, at the
         band ``[0.1, 10] sigma mu``; each is one more solve with the same factorisation,
-        kept while it lengthens the step.  2 cut the iterations per step by 15-20% on the
-        disc (16.2 -> 13.8 at 65k triangles) and the walled bin (32.7 -> 27.0 at 16k).
+        kept while it lengthens the step.  Fewer iterations, about the same time per
+        step (``benchmarks/bench_conic.py``).
     refine_below : float, optional
         Iterative refinement of the Newton steps is switched on when, with the relative gap
         below this, the dual or primal residual above ``tol`` stops decreasing.
@@ -665,13 +658,17 @@ def _pushed_in(problem, cmap: ConeMap, x, z, shift: float):
     """``(s, z)`` of the point ``x``, ``z`` pushed into the cones: ``s = h - A x`` and
     ``z`` (shape (3, T), modified in place) with their scalar parts raised to
     ``max(v0, |v1|) + shift`` times the cold start's scale (``area k`` for ``s``,
-    ``zeta = |b|_1 / |Omega|^(1/2)`` for ``z``); raising ``z0`` leaves ``A^T z``
-    unchanged."""
+    ``zeta = |b|_1 / |Omega|^(1/2)`` for ``z``), and by 1e-12 of their vector parts
+    (so that they lie strictly inside whatever the scales); raising ``z0`` leaves
+    ``A^T z`` unchanged."""
     h = cmap.h
     s = h - cmap.apply(x)
-    s[0] = np.maximum(s[0], np.hypot(s[1], s[2])) + shift * h[0]
+    r = np.hypot(s[1], s[2])
+    s[0] = np.maximum(s[0], r) + shift * h[0] + 1e-12 * r
     zeta = np.abs(problem.b).sum() / np.sqrt(problem.area.sum())
-    z[0] = np.maximum(z[0], np.hypot(z[1], z[2])) + shift * (zeta if zeta > 0 else 1.0)
+    # the relative floor keeps z inside where the load is round-off next to the multiplier
+    r = np.hypot(z[1], z[2])
+    z[0] = np.maximum(z[0], r) + shift * (zeta if zeta > 0 else 1.0) + 1e-12 * r
     return s, z
 
 
