@@ -64,7 +64,7 @@ if os.environ.get("FEMSAND_DOCS_MATH") == "imgmath":
     imgmath_latex_preamble = "\\usepackage{amsmath}"
 
 # the gallery: every example, run at small size while the docs are built (the sweep
-# example starts a cluster of worker processes and is left to its own page in README)
+# example starts a cluster of worker processes and is left to the sweeps guide)
 GALLERY_SKIP = {"sweep_bin"}
 _examples = sorted(p.stem for p in (DOCS.parent / "examples").glob("*.py"))
 femsand_gallery_examples = ["cone_on_disk"] + [

@@ -192,16 +192,35 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    """A count of at least 1 (an argparse type: a bad one exits 2 with its message)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``femsand`` console script."""
     parser = argparse.ArgumentParser(
         prog="femsand",
-        description=("Finite-element simulation of sand-pile surfaces (variational model)."),
+        description=(
+            "Finite-element simulation of sand-pile surfaces: the variational model "
+            "(any support) and the modified BCRE model."
+        ),
     )
+    from femsand import __version__
+
+    parser.add_argument("--version", action="version", version=f"femsand {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="grow a cone on the bundled open disk and write VTK")
     p.add_argument("--out", default="femsand-demo", help="output folder (default femsand-demo)")
-    p.add_argument("--steps", type=int, default=20, help="number of time steps (default 20)")
+    p.add_argument(
+        "--steps", type=_positive_int, default=20, help="number of time steps (default 20)"
+    )
     p.add_argument("--solver", default="auto", help="auto, ipm, al, clarabel or alg2")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_demo)
@@ -210,7 +229,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="output folder (default: [output].folder)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument(
-        "--checkpoint-every", type=int, default=10, help="steps between checkpoints (default 10)"
+        "--checkpoint-every",
+        type=_positive_int,
+        default=10,
+        help="steps between checkpoints (default 10)",
     )
     p.add_argument(
         "--resume", action="store_true", help="continue an interrupted run from its checkpoint"
@@ -231,7 +253,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--zip", action="store_true", help="pair the value lists instead of combining")
     g = p.add_mutually_exclusive_group()
     g.add_argument(
-        "--workers", type=int, default=None, help="local worker processes (default: the cores)"
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="local worker processes (default: the cores)",
     )
     g.add_argument("--scheduler", default=None, help="address of a Dask scheduler, tcp://HOST:PORT")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to reach the scheduler")
@@ -240,13 +265,16 @@ def main(argv: list[str] | None = None) -> int:
         "--resume", action="store_true", help="keep finished runs, continue interrupted ones"
     )
     p.add_argument(
-        "--checkpoint-every", type=int, default=10, help="steps between checkpoints (default 10)"
+        "--checkpoint-every",
+        type=_positive_int,
+        default=10,
+        help="steps between checkpoints (default 10)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_sweep)
     p = sub.add_parser("converge", help="mesh-refinement study of a case file")
     p.add_argument("case", help="case file")
-    p.add_argument("--levels", type=int, default=4, help="refinement levels (default 4)")
+    p.add_argument("--levels", type=_positive_int, default=4, help="refinement levels (default 4)")
     p.add_argument("--dt-refine", action="store_true", help="halve dt with the mesh size")
     p.add_argument("--out", default="out", help="folder for the CSV table and PNG plot")
     p.add_argument("--quiet", action="store_true")

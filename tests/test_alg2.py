@@ -13,6 +13,7 @@ def test_project_discs():
     np.testing.assert_allclose(p, [[0.6, 0.8], [0.1, 0.0], [0.0, 0.0]])
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:Clarabel AlmostSolved")
 def test_alg2_with_amg_matches_interior_point_and_kkt():
     dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.15, open="bottom")

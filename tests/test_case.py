@@ -13,6 +13,7 @@ from femsand.io.vtk import read_pvd
 CASES = sorted((Path(__file__).resolve().parents[1] / "examples" / "cases").glob("*.toml"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", CASES, ids=lambda p: p.stem)
 def test_shipped_case_runs_from_the_cli(case, tmp_path, capsys):
     assert main(["run", str(case), "--out", str(tmp_path), "--quiet"]) == 0

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from femsand.cli import main
 from femsand.io.bundled import bundled_mesh
@@ -50,3 +51,33 @@ def test_render_writes_png_and_gif(tmp_path, capsys):
     assert img.std() > 5
     assert Image.open(tmp_path / "c.gif").n_frames == 3
     assert main(["render", str(tmp_path / "missing.pvd"), "--png", str(tmp_path / "x.png")]) == 2
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["demo", "--steps", "0"],
+        ["demo", "--steps", "-2"],
+        ["demo", "--steps", "many"],
+        ["run", "case.toml", "--checkpoint-every", "0"],
+        ["sweep", "case.toml", "--workers", "0"],
+        ["converge", "case.toml", "--levels", "-1"],
+    ],
+)
+def test_counts_below_one_are_refused_before_anything_runs(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("femsand ") and "error: argument" in err and "Traceback" not in err
+
+
+def test_version_and_help_name_both_models(capsys):
+    import femsand as fs
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.strip() == f"femsand {fs.__version__}"
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "BCRE" in capsys.readouterr().out

@@ -20,6 +20,8 @@ from femsand.run.cluster import local_cluster
 from femsand.run.sweep import plan_sweep
 from femsand.run.sweep_task import RunTask, execute
 
+pytestmark = pytest.mark.slow
+
 METRICS = ["volume", "inflow", "outflow", "outflow:open", "max_height", "max_slope_ratio"]
 
 

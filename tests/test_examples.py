@@ -11,6 +11,8 @@ from femsand.analysis import analytic
 from femsand.io.vtk import read_pvd
 from femsand.mesh.p1 import p1_space
 
+pytestmark = pytest.mark.slow
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 NAMES = [
     "cone_on_disk",

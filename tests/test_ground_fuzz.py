@@ -15,6 +15,8 @@ from hypothesis import strategies as st
 
 import femsand as fs
 
+pytestmark = pytest.mark.slow
+
 CASES = settings(
     max_examples=int(os.environ.get("FEMSAND_FUZZ_CASES", 90)),
     deadline=None,

@@ -11,6 +11,8 @@ from femsand.io.case import CaseError, load_case
 from femsand.run.sweep import SweepError, parse_vary, plan_sweep
 from femsand.run.sweep_table import SweepTable
 
+pytestmark = pytest.mark.slow
+
 
 def test_parse_vary_reads_toml_values_and_bare_words():
     v = parse_vary(

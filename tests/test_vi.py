@@ -167,6 +167,7 @@ def test_bad_times_write_nothing(coarse_disk, tmp_path, t_end, dt):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_thousand_steps_in_a_closed_box_conserve_volume():
     dom = fs.Domain.rectangle((0, 0), (1, 1), h=0.25, open=[], wall="all")
     src = fs.MovingSource([(0.2, 0.2), (0.8, 0.7)], speed=0.5, rate=1.0, mode="bounce")
