@@ -137,3 +137,34 @@ def test_bcre_thickness_ignores_datum_origin_and_unit():
         assert np.abs(th - ref).max() <= 1e-8 * ref.max()
         # (the first steps' volumes, 1e-12, are below what heights of 1e4 resolve)
         assert res.balance_error[-1] <= 1e-9
+
+
+def _dem_thickness(datum, origin, unit):
+    """Thickness after four steps of a pour on the bundled gully DEM (k = 0.5 below
+    its steepest walls: the general model) with its heights moved by ``datum``, its
+    coordinates moved to ``origin`` and every length multiplied by ``unit``."""
+    dom0, ground = fs.grid_domain(fs.bundled_mesh("west_bijou_gully"))
+    p = dom0.mesh.p - dom0.mesh.p.min(axis=1, keepdims=True)
+    p = (p + np.asarray(origin, dtype=float)[:, None]) * unit
+    dom = fs.Domain(MeshTri(p, dom0.mesh.t))
+    src = fs.PointSource(tuple(p.mean(axis=1)), rate=50.0 * unit**3)
+    model = fs.VariationalModel(dom, k=0.5, support=(ground + datum) * unit, source=src)
+    res = model.run(t_end=4.0, dt=1.0)
+    assert model.faces.steep.any() and res.passes.max() > 1  # the general model's path
+    return (res.h - res.h0) / unit
+
+
+@pytest.mark.parametrize(
+    "datum, origin, unit",
+    [
+        (-1681.0, (0.0, 0.0), 1.0),
+        (1e4, (0.0, 0.0), 1.0),
+        (0.0, (1e7, 1e7), 1.0),
+        (0.0, (559705.0, 4380220.0), 1e-3),
+        (0.0, (559705.0, 4380220.0), 1e3),
+    ],
+)
+def test_the_general_model_on_real_ground_ignores_datum_origin_and_unit(datum, origin, unit):
+    ref = _dem_thickness(0.0, (559705.0, 4380220.0), 1.0)  # at the survey's UTM corner
+    th = _dem_thickness(datum, origin, unit)
+    assert np.abs(th - ref).max() <= 1e-8 * ref.max()
