@@ -15,9 +15,22 @@ from femsand.io.bundled import bundled_mesh
 __all__ = ["main"]
 
 
+def _check_folder(path) -> None:
+    """Refuse an output folder that cannot be one (a file on its path) before any work."""
+    from femsand.errors import InputError
+
+    path = Path(path)
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise InputError(f"output folder {path}: {p} is a file, not a folder")
+            return
+
+
 def _demo(args: argparse.Namespace) -> int:
     import femsand as fs
 
+    _check_folder(args.out)
     mesh = bundled_mesh("disk")
     dom = fs.Domain.from_file(mesh)
     rate, k = 1.0, 1.0
@@ -52,9 +65,11 @@ def _run(args: argparse.Namespace) -> int:
     from femsand.io.case import load_case
 
     case = load_case(args.case)
+    prefix = case.output_prefix(args.out)
+    if prefix:
+        _check_folder(Path(prefix).parent)
     dom = case.domain()
     model = case.make_model(dom)  # every input is checked before computing
-    prefix = case.output_prefix(args.out)
     kw = case.run_kwargs(prefix)
     if prefix:
         ck = prefix + ".checkpoint.npz"
@@ -84,15 +99,14 @@ def _run(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     from femsand.io.case import load_case
     from femsand.run.cluster import sweep
-    from femsand.run.sweep import SweepError, parse_vary, plan_sweep
+    from femsand.run.sweep import parse_vary, plan_sweep
 
     case = load_case(args.case)
     vary = parse_vary(args.vary or [])
     zipped = True if args.zip else None
     plan = plan_sweep(case, vary, zip=zipped)  # every key path and value, before any run
-    if args.workers is not None and args.workers < 1:
-        raise SweepError(f"--workers must be a positive integer, got {args.workers}")
     out = args.out or str(Path(case.output.get("folder", "out")) / f"{plan.name}_sweep")
+    _check_folder(out)
     where = (
         f"scheduler {args.scheduler}"
         if args.scheduler
@@ -148,6 +162,7 @@ def _converge(args: argparse.Namespace) -> int:
     from femsand.io.case import load_case
 
     case = load_case(args.case)
+    _check_folder(args.out)
     dom = case.domain()
     case.make_model(dom)  # check the model before the study starts
     out = Path(args.out)

@@ -111,6 +111,10 @@ def test_quad_skfem_mesh_and_degenerate_triangles_are_refused():
 def test_summary_lists_parts(meshes):
     text = fs.Domain.from_file(meshes / "plate_hole.msh").summary()
     assert "smallest angle" in text and "wall (Gamma2)" in text and "triangles: " in text
+    # the mesh's own groups are listed once, under their own heading, after the parts
+    parts, groups = text.split("boundary parts:\n")[1].split("boundary groups of the mesh:\n")
+    assert [line.split()[0] for line in parts.splitlines()] == ["open", "wall"]
+    assert sorted(line.split()[0] for line in groups.splitlines()) == ["open", "wall"]
 
 
 # ---------------------------------------------------------------- boundary parts, exact

@@ -26,3 +26,16 @@ def test_run_writes_a_pvd_series_paraview_can_open(tmp_path, coarse_disk):
     assert set(np.unique(tags)) == {0, 1}
     series = pv.get_reader(str(tmp_path / "cone.pvd"))
     assert len(series.time_values) == len(res.times)
+
+
+def test_a_shorter_run_into_the_same_prefix_leaves_no_frame_of_the_longer_one(
+    tmp_path, coarse_disk
+):
+    model = fs.VariationalModel(coarse_disk, k=1.0, source=fs.PointSource((0, 0), 1.0))
+    model.run(t_end=0.5, dt=0.1, output=str(tmp_path / "cone"))
+    mine = tmp_path / "cone" / "notes.txt"
+    mine.write_text("a file of the user's")
+    res = model.run(t_end=0.2, dt=0.1, output=str(tmp_path / "cone"))
+    frames = sorted(p.name for p in (tmp_path / "cone").glob("*.vtu"))
+    assert frames == [f"step_{i:05d}.vtu" for i in range(len(res.times))] and len(frames) == 3
+    assert mine.is_file()  # only the series' own frames are removed

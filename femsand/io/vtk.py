@@ -58,6 +58,12 @@ class SeriesWriter:
     prefix : path-like
         ``"out/cone"`` writes ``out/cone.pvd`` and ``out/cone/step_00000.vtu`` ...
     p, t : node coordinates (2, N) and triangles (3, T) of the mesh.
+    entries : list of (float, str), optional
+        The frames already written (a resumed run).
+
+    Frames ``step_NNNNN.vtu`` in the folder beyond ``entries``, left by an earlier run
+    into the same prefix, are removed, so that ParaView's grouping of the files does
+    not pick them up.
     """
 
     def __init__(
@@ -79,6 +85,9 @@ class SeriesWriter:
         #: how many of them the PVD on disk lists (a failed write leaves it behind)
         self.listed = len(self.entries)
         self.folder.mkdir(parents=True, exist_ok=True)
+        for stale in self.folder.glob("step_[0-9][0-9][0-9][0-9][0-9].vtu"):
+            if int(stale.stem[5:]) >= len(self.entries):
+                stale.unlink()
 
     def write(self, time: float, point_data: dict, cell_data: dict) -> Path:
         """Write one step and rewrite the collection; returns the VTU path."""

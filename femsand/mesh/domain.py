@@ -613,7 +613,10 @@ class Domain:
             f"smallest angle: {self.smallest_angle():.2f} deg",
             "boundary parts:",
         ]
-        for part in self.parts():
+        parts = self.parts()
+        for i, part in enumerate(parts):
+            if i == 2:
+                lines.append("boundary groups of the mesh:")
             lines.append(
                 f"  {part.name:<16s} {part.facets.size:7d} facets   length {part.length:.6g}"
             )

@@ -187,7 +187,18 @@ def _read_vtu(path: Path, time: float | None = None) -> Snapshot:
 
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
-    mesh = meshio.read(path)
+    import contextlib
+    import io
+
+    try:
+        # meshio prints, and on some bad files exits, instead of raising
+        said = io.StringIO()
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+            mesh = meshio.read(path)
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 -- any kind on a bad file
+        why = said.getvalue().strip() or str(exc) or type(exc).__name__
+        why = why.removeprefix("Error: ")
+        raise InputError(f"{path} is not a readable VTK file ({why})") from None
     blocks = [i for i, c in enumerate(mesh.cells) if c.type == "triangle"]
     if not blocks:
         raise InputError(f"{path} holds no triangles")
@@ -216,7 +227,8 @@ def _series_entries(path: Path) -> list[tuple[float, Path]]:
 
 def _vtu_time(path: Path) -> float | None:
     """Time of a step ``PREFIX/step_NNNNN.vtu`` listed in ``PREFIX.pvd``, if any."""
-    pvd = path.parent.with_suffix(".pvd")
+    parent = path.resolve().parent
+    pvd = parent.with_suffix(".pvd")
     if not pvd.is_file():
         return None
     try:
