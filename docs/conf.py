@@ -26,6 +26,7 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
     "sphinx.ext.mathjax",
+    "sphinx-mathjax-offline",  # MathJax served from the site itself: no CDN
     "sphinx.ext.viewcode",
     "numpydoc",
     "myst_parser",
@@ -51,17 +52,18 @@ html_theme_options = {"navigation_with_keys": False, "show_toc_level": 2}
 html_static_path = ["_static"]
 html_css_files = ["femsand.css"]
 # pages without sub-pages need no section navigation
-SINGLE_PAGES = ("index", "install", "theory", "benchmarks", "extending", "scaling", "changelog")
+SINGLE_PAGES = (
+    "index",
+    "install",
+    "theory",
+    "benchmarks",
+    "numerics",
+    "extending",
+    "scaling",
+    "changelog",
+)
 html_sidebars = {page: [] for page in SINGLE_PAGES}
 
-# Maths is rendered by MathJax (from its CDN) when the pages are read.  To read them
-# offline, FEMSAND_DOCS_MATH=imgmath renders it to images at build time instead
-# (needs latex and dvipng).
-if os.environ.get("FEMSAND_DOCS_MATH") == "imgmath":
-    extensions[extensions.index("sphinx.ext.mathjax")] = "sphinx.ext.imgmath"
-    imgmath_image_format = "png"
-    imgmath_font_size = 14
-    imgmath_latex_preamble = "\\usepackage{amsmath}"
 
 # the gallery: every example, run at small size while the docs are built (the sweep
 # example starts a cluster of worker processes and is left to the sweeps guide)
