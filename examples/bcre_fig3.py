@@ -1,5 +1,5 @@
-"""Fig. 3 of Prigozhin & Zaltzman (2000): piles growing below a point-like source,
-modified BCRE model with eps_h = eps_m = 0, m(0) = 0, lam = 0.1 nu, k = 1.
+"""Fig. 3 of Prigozhin & Zaltzman (2000): piles growing below a point-like source.
+The modified BCRE model with eps_h = eps_m = 0, m(0) = 0, lam = 0.1 nu, k = 1.
 
 (a) small piles, nu = 0.2: the curved tails at the foot are clearly seen;
 (b) large piles, nu = 0.01 (solid) against the growing cone of the variational model

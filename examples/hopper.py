@@ -24,8 +24,8 @@ def main(out="out", small=False):
         dom, k=K, support=support, source=fs.DiskSource((0.12, 0.0), 0.08, 1.0)
     )
     res = model.run(
-        t_end=0.4 if small else 1.0,
-        dt=0.1 if small else 0.05,
+        t_end=1.0,  # the pile stands above the hopper's bottom rim, in view
+        dt=0.2 if small else 0.05,
         output=f"{out}/hopper",
         progress=not small,
     )

@@ -10,6 +10,7 @@ example fails the build.
 from __future__ import annotations
 
 import importlib.util
+import re
 import shutil
 import time
 from pathlib import Path
@@ -19,10 +20,16 @@ from sphinx.util import logging
 log = logging.getLogger(__name__)
 
 
+#: the end of a sentence: a full stop before a capital, not that of "Fig." or "e.g."
+_SENTENCE_END = re.compile(r"(?<!\bFig)(?<!\be\.g)(?<!\bi\.e)\.\s+(?=[A-Z(])")
+
+
 def _title_and_text(doc: str) -> tuple[str, str]:
     """The docstring's first sentence (one line) and the rest."""
     first, _, rest = (doc or "").strip().partition("\n\n")
-    sentence, _, more = " ".join(first.split()).partition(". ")
+    first = " ".join(first.split())
+    end = _SENTENCE_END.search(first)
+    sentence, more = (first, "") if end is None else (first[: end.start()], first[end.end() :])
     return sentence.rstrip("."), (more + "\n\n" + rest).strip()
 
 
@@ -36,7 +43,9 @@ def _load(path: Path):
 def _rst_text(text: str) -> str:
     """The example docstrings use ``literal`` and plain text: valid MyST as it is,
     except the reST double back-quotes, which MyST reads as single."""
-    return text.replace("``", "`")
+    text = text.replace("``", "`")
+    # a command line is code: copied as it is (no dash turned into an en dash)
+    return re.sub(r"(?m)^Run:\s+(.+)$", r"Run: `\1`", text)
 
 
 def build_gallery(app) -> None:
