@@ -304,6 +304,8 @@ def run_model(
         raise InputError(f"{type(model).__name__} needs a step: pass dt")
     schedule = Schedule.build(t_end, dt, events, save_at)
     every = _positive_int(checkpoint_every, "checkpoint_every")
+    if resume is not None and not Path(resume).is_file():  # before any folder is made
+        raise InputError(f"checkpoint file not found: {resume}")
     prefix = None
     if output:
         prefix = Path(output).with_suffix("") if str(output).endswith(".pvd") else Path(output)
