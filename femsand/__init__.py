@@ -22,6 +22,7 @@ from femsand.analysis import analytic, diagnostics
 from femsand.analysis.refinement import RefinementTable, refinement_study
 from femsand.errors import (
     BoundaryError,
+    CaseError,
     ConvergenceError,
     FemsandError,
     InputError,
@@ -29,6 +30,7 @@ from femsand.errors import (
     MeshError,
     OutputError,
     SolverFallbackWarning,
+    SweepError,
 )
 from femsand.inputs.sources import (
     DiskSource,
@@ -49,7 +51,6 @@ from femsand.models.variational import VariationalModel, VariationalResult
 from femsand.run.cluster import sweep
 from femsand.run.events import Event
 from femsand.run.results import RunResult
-from femsand.run.sweep import SweepError
 from femsand.run.sweep_table import SweepTable
 from femsand.viz import animate, plot_history, plot_profile, plot_surface
 
@@ -91,6 +92,7 @@ __all__ = [
     "sweep",
     "SweepTable",
     "SweepError",
+    "CaseError",
     "analytic",
     "diagnostics",
     "__version__",

@@ -14,6 +14,8 @@ __all__ = [
     "ConvergenceError",
     "OutputError",
     "Interrupted",
+    "CaseError",
+    "SweepError",
 ]
 
 
@@ -85,6 +87,37 @@ class BoundaryError(InputError):
     Traceback (most recent call last):
     ...
     femsand.errors.BoundaryError: unknown boundary group(s) ['front'] for the open part; ...
+    """
+
+
+class CaseError(InputError):
+    """An invalid case file; the message names the key path.
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> from femsand.io.case import validate
+    >>> case = {"mesh": {"shape": "disk", "h": 0.2}, "model": {"k": -1}, "time": {}}
+    >>> validate(case, Path("c.toml"))
+    Traceback (most recent call last):
+        ...
+    femsand.errors.CaseError: [model].k: expected a number > 0, got -1
+    """
+
+
+class SweepError(InputError):
+    """A sweep that cannot run: a bad ``--vary`` spec, key path or value, lists of
+    unequal length under ``zip``, or an output folder holding another sweep.
+
+    Examples
+    --------
+    >>> from femsand.run.sweep import parse_vary
+    >>> parse_vary(["model.k=0.6,0.8"])
+    {'model.k': [0.6, 0.8]}
+    >>> parse_vary(["model.k"])
+    Traceback (most recent call last):
+        ...
+    femsand.errors.SweepError: --vary 'model.k': expected KEY=VALUE[,VALUE...], ...
     """
 
 

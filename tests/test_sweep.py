@@ -173,8 +173,10 @@ def test_cli_reports_bad_vary_before_running(case, tmp_path, capsys):
     assert main(["sweep", str(case), "--vary", "model.k", "--out", str(out)]) == 2
     assert "expected KEY=VALUE" in capsys.readouterr().err
     argv = ["sweep", str(case), "--vary", "model.k=1", "--workers", "0", "--out", str(out)]
-    assert main(argv) == 2
-    assert "--workers must be a positive integer, got 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert "argument --workers: must be at least 1, got 0" in capsys.readouterr().err
     assert not out.exists()  # nothing was written
 
 

@@ -49,16 +49,12 @@ from typing import Any
 
 import numpy as np
 
-from femsand.errors import InputError
+from femsand.errors import CaseError
 from femsand.models.variational import SOLVERS
 
 __all__ = ["Case", "CaseError", "load_case", "validate", "sweep_table"]
 
 _NUM = (int, float)
-
-
-class CaseError(InputError):
-    """An invalid case file; the message names the key path."""
 
 
 @dataclass

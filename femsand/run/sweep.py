@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from femsand.errors import InputError
+from femsand.errors import SweepError
 from femsand.io.case import Case, CaseError, load_case, validate
 
 __all__ = ["SweepError", "SweepRun", "SweepPlan", "parse_vary", "plan_sweep", "value_text"]
@@ -40,22 +40,6 @@ _ARRAYS = ("sources", "events")
 # set by the sweep itself (each run writes to its own folder)
 _OWNED = ("output.folder", "output.name")
 _BARE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-./]*$")
-
-
-class SweepError(InputError):
-    """A sweep that cannot run: a bad ``--vary`` spec, key path or value, lists of
-    unequal length under ``zip``, or an output folder holding another sweep.
-
-    Examples
-    --------
-    >>> from femsand.run.sweep import parse_vary
-    >>> parse_vary(["model.k=0.6,0.8"])
-    {'model.k': [0.6, 0.8]}
-    >>> parse_vary(["model.k"])
-    Traceback (most recent call last):
-        ...
-    femsand.run.sweep.SweepError: --vary 'model.k': expected KEY=VALUE[,VALUE...], ...
-    """
 
 
 @dataclass(frozen=True)
