@@ -186,6 +186,10 @@ class ProjectionStep:
     #: the solver's tolerance, if larger: the residual it leaves on the free rows) is
     #: an error.
     balance_tol = 1e-9
+    #: How far a pass whose held set changed starts inside the cones from the last
+    #: pass's surface and multiplier (:func:`femsand.solvers.ipm.shifted_start`; chosen
+    #: on the pit and the hill of ``benchmarks/bench_steep.py``).
+    pass_shift = 0.1
     #: A held node's reaction below minus this share of the step's volume scale (or 100
     #: times the solver's tolerance, if larger) is sand it gave without having it; above,
     #: the solver's noise in the multiplier (an outflow per node is never below it).
@@ -656,7 +660,7 @@ class ProjectionStep:
             sol = m._solve_pass(problem, None, f, h, None)
             sol.iterations += spent
             return sol
-        return m._solve_pass(problem, None, f, h, (p_lam[tris], 0.03), surface=p_h)
+        return m._solve_pass(problem, None, f, h, (p_lam[tris], self.pass_shift), surface=p_h)
 
     def _spread(self, h, volume, held):
         """``h`` with ``volume`` added to (or taken from) its pile on the free nodes by
