@@ -6,28 +6,13 @@ import contextlib
 import io
 
 import pytest
+from conftest import BIN_CASE
 
 import femsand as fs
 from femsand.cli import main
 
-BIN = str(fs.bundled_mesh("bin"))
-CASE = f"""[mesh]
-file = "{BIN}"
-open = "open"
-wall = "wall"
-[model]
-k = 0.7
-[[sources]]
-type = "disk"
-center = [1.0, 0.4]
-radius = 0.1
-rate = 1.0
-[time]
-t_end = 0.2
-dt = 0.1
-[output]
-folder = "out"
-"""
+BIN = fs.bundled_mesh("bin").as_posix()
+CASE = BIN_CASE.format(mesh=BIN)  # the small bin case of the other CLI tests
 PVD = '<?xml version="1.0"?><VTKFile type="Collection"><Collection></Collection></VTKFile>'
 FILES = {
     "ok.toml": CASE,
