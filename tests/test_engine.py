@@ -9,7 +9,7 @@ import scipy.sparse.linalg as spla
 import femsand as fs
 from femsand.analysis import diagnostics
 from femsand.mesh.p1 import p1_space
-from femsand.run.engine import StepOutcome, run_model
+from femsand.run.engine import ModelProtocol, StepOutcome, run_model
 from femsand.run.events import Configuration
 from femsand.run.results import RunResult
 
@@ -197,3 +197,12 @@ def test_a_failed_solve_caps_the_adaptive_steps(disc, monkeypatch, tmp_path):
     res = run_model(FragileHeatModel(disc, limit=0.05), **kw, resume=ck)
     np.testing.assert_allclose(res.times, capped.times, rtol=0, atol=1e-14)
     np.testing.assert_allclose(res.h, capped.h, rtol=0, atol=1e-13)
+
+
+def test_every_model_provides_the_engine_interface(disc):
+    heat = HeatModel(disc)
+    heat.configure(heat.initial_configuration)
+    for model in (heat, fs.VariationalModel(disc), fs.BCREModel(disc, nu=0.1, lam=0.01)):
+        assert isinstance(model, ModelProtocol), type(model).__name__
+    # an object without a step is not a model of the engine
+    assert not isinstance(object(), ModelProtocol)

@@ -52,6 +52,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -68,7 +69,7 @@ from femsand.run.schedule import AdaptiveSteps, FixedSteps, Schedule
 from femsand.run.signals import StopRequests, is_stop
 from femsand.run.trackers import CallbackTracker, CheckpointTracker, ProgressTracker, SeriesTracker
 
-__all__ = ["StepOutcome", "RunState", "run_model", "EngineModel"]
+__all__ = ["StepOutcome", "RunState", "run_model", "EngineModel", "ModelProtocol"]
 
 
 @dataclass
@@ -109,6 +110,34 @@ class StepOutcome:
     residual: float = float("nan")
     record: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+
+
+@runtime_checkable
+class ModelProtocol(Protocol):
+    """The interface the engine runs (see the module notes): what a model of femsand
+    provides.  :class:`~femsand.VariationalModel` and :class:`~femsand.BCREModel` are
+    two; ``docs/extending.md`` adds a third."""
+
+    space: Any
+    domain: Any
+    h0: np.ndarray
+    name: str
+    adaptive: bool
+    history_columns: tuple[str, ...]
+    initial_configuration: Any
+
+    def check_configuration(self, cfg: Any, when: str) -> None: ...
+    def configure(self, cfg: Any) -> None: ...
+    def begin_run(self) -> None: ...
+    def initial_state(self) -> dict[str, np.ndarray]: ...
+    def advance(self, state: dict, t: float, dt: float, estimate: bool = False) -> StepOutcome: ...
+    def record(self, state: dict) -> dict[str, float]: ...
+    def fields(self, state: dict, outcome: StepOutcome | None = None) -> tuple[dict, dict]: ...
+    def callback_args(self, state: dict) -> tuple: ...
+    def snapshot(self, state: dict) -> Any: ...
+    def solver_memory(self) -> dict[str, np.ndarray]: ...
+    def restore_solver_memory(self, memory: dict) -> None: ...
+    def make_result(self, **run: Any) -> RunResult: ...
 
 
 @dataclass
@@ -236,7 +265,7 @@ def _positive_int(v, name: str) -> int:
 
 
 def run_model(
-    model,
+    model: ModelProtocol,
     t_end: float,
     dt: float | None = None,
     *,
