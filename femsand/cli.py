@@ -45,6 +45,7 @@ def _demo(args: argparse.Namespace) -> int:
     out = Path(args.out) / "cone"
     t0 = time.perf_counter()
     res = model.run(t_end=t_end, dt=t_end / args.steps, output=str(out), progress=not args.quiet)
+    assert isinstance(res, fs.VariationalResult)  # what VariationalModel.run returns
     wall = time.perf_counter() - t0
     H = fs.analytic.cone_height(t_end, rate, k)
     print(

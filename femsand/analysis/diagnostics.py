@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from femsand.mesh.p1 import P1Space
 
@@ -70,7 +71,7 @@ def max_slope_ratio(space: P1Space, h: np.ndarray, k: np.ndarray) -> float:
     return float(np.max(slope(space, h) / k))
 
 
-def balance_error(volume: np.ndarray, inflow: np.ndarray, outflow: np.ndarray) -> np.ndarray:
+def balance_error(volume: ArrayLike, inflow: ArrayLike, outflow: ArrayLike) -> np.ndarray:
     """Relative mass-balance error ``|V - (I - O)| / max(I, V, tiny)`` at each time.
 
     Examples

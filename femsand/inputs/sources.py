@@ -148,7 +148,7 @@ class SourceSum(Source):
         flat: list[Source] = []
         for p in parts:
             flat.extend(p.parts if isinstance(p, SourceSum) else [p])
-        self.parts = flat
+        self.parts: list[Source] = flat
         self.steady = all(p.steady for p in flat)
 
     def load(self, space: P1Space, t: float) -> np.ndarray:

@@ -120,4 +120,6 @@ def read_pvd(path: str | os.PathLike) -> list[tuple[float, Path]]:
 
     path = Path(path)
     root = ET.parse(path).getroot()
-    return [(float(d.get("timestep")), path.parent / d.get("file")) for d in root.iter("DataSet")]
+    return [
+        (float(d.attrib["timestep"]), path.parent / d.attrib["file"]) for d in root.iter("DataSet")
+    ]

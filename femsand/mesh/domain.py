@@ -630,7 +630,12 @@ class Domain:
 
     # ------------------------------------------------------------------ helpers
     def _resolve(
-        self, spec: BoundarySpec, what: str, groups: dict, bfacets: np.ndarray, is_bnd: np.ndarray
+        self,
+        spec: str | Iterable[str] | Callable | np.ndarray,
+        what: str,
+        groups: dict,
+        bfacets: np.ndarray,
+        is_bnd: np.ndarray,
     ) -> np.ndarray:
         if isinstance(spec, str):
             if spec == "all":

@@ -378,7 +378,8 @@ class BCREModel(EngineModel):
         #: COLAMD with partial pivoting.  Newton matrices of the grown Fig. 3 pile on
         #: 262k triangles factorise 3-5x faster so (2.3 instead of 7.8 s late in the run).
         self.nested_dissection = True
-        self.disc = None
+        self.disc: BCREDiscretisation | None = None
+        self._solver: NewtonSolver | None = None
         self._reset_profile()
         self.initial_configuration = Configuration(domain, k, as_source(source))
         self.configure(self.initial_configuration)
@@ -405,7 +406,8 @@ class BCREModel(EngineModel):
         old = getattr(self, "configuration", None)
         self.configuration = cfg
         self.domain, self.k, self.source = cfg.domain, cfg.k, cfg.source
-        if self.disc is None or old.domain is not cfg.domain or old.k is not cfg.k:
+        # ``old`` is None only on the first call, when ``disc`` is None too
+        if self.disc is None or old is None or old.domain is not cfg.domain or old.k is not cfg.k:
             self.disc = BCREDiscretisation(
                 self.space,
                 cfg.domain,
@@ -424,6 +426,7 @@ class BCREModel(EngineModel):
 
     def _new_solver(self) -> None:
         """A fresh linear solver (no reused matrix)."""
+        assert self.disc is not None  # configure() built it
         method = choose_linear_solver(self.linear_solver, 2 * self.disc.N)
         self.linear_method = method
         self._flush_counters()
@@ -434,7 +437,11 @@ class BCREModel(EngineModel):
             prune=self.prune,
             order=self.disc.ordering if self.nested_dissection else None,
         )
-        self._lu, self._lu_dt, self._lu_at = None, 1.0, None
+        #: the reused Newton matrix is in the linear solver (True) or not (None), the step
+        #: size and the iterate it was built with
+        self._lu: bool | None = None
+        self._lu_dt = 1.0
+        self._lu_at: np.ndarray | None = None
 
     _COUNTERS = ("factorizations", "preconditioners", "krylov_iterations", "fallbacks")
 
@@ -454,6 +461,7 @@ class BCREModel(EngineModel):
 
     def _set_matrix(self, J) -> bool:
         """Give the Newton matrix ``J`` to the linear solver; False if it is singular."""
+        assert self._solver is not None  # configure() and begin_run() make one
         st = self._solver.stats
         f0, p0 = st["factor_seconds"], st["precond_seconds"]
         try:
@@ -468,6 +476,7 @@ class BCREModel(EngineModel):
     def _solve(self, b: np.ndarray, part: str = "solve") -> np.ndarray:
         """Solve with the current Newton matrix; its time goes to ``profile[part]``
         (a fallback factorisation to ``profile["factor"]``)."""
+        assert self._solver is not None  # configure() and begin_run() make one
         st = self._solver.stats
         f0, s0 = st["factor_seconds"], st["solve_seconds"]
         try:
@@ -512,6 +521,7 @@ class BCREModel(EngineModel):
 
     def _newton(self, h, m, t, dt, estimate) -> StepOutcome:
         D = self.disc
+        assert D is not None  # configure() built it
         N = D.N
         prof = self.profile
         clock = time.perf_counter
@@ -634,6 +644,7 @@ class BCREModel(EngineModel):
 
     def initial_state(self) -> dict:
         """The state at ``t = 0``: ``h = h0`` and no rolling layer."""
+        assert self.disc is not None  # configure() built it
         return {"h": self.h0.copy(), "m": np.zeros(self.disc.N)}
 
     def advance(self, state: dict, t: float, dt: float, estimate: bool = True) -> StepOutcome:
@@ -677,6 +688,7 @@ class BCREModel(EngineModel):
         if "lu_at" in memory:
             x, dt = memory["lu_at"], float(memory["lu_dt"])
             D = self.disc
+            assert D is not None  # configure() built it
             ev = D.evaluate(x[: D.N], x[D.N :], jacobian=True)
             if self._set_matrix(D.jacobian(dt, ev)):
                 self._lu, self._lu_dt, self._lu_at = True, dt, x
@@ -701,6 +713,7 @@ class BCREModel(EngineModel):
     def fields(self, state: dict, outcome: StepOutcome | None = None) -> tuple[dict, dict]:
         """Point and cell data written to VTK for the state ``(h, m)``."""
         h, m = state["h"], state["m"]
+        assert self.disc is not None  # configure() built it
         f = self.disc.fields(h, m)
         g = f["g"]
         mT = m[self.domain.mesh.t].mean(axis=0)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -418,7 +419,7 @@ class BCREDiscretisation:
         B = np.bincount(
             self.bf_nodes.ravel(), weights=(bw[:, None] * m[self.bf_nodes]).ravel(), minlength=N
         )
-        res = dict(E=E, Lm=Lm, B=B, act=act)
+        res: dict[str, Any] = dict(E=E, Lm=Lm, B=B, act=act)
         if not jacobian:
             return res
         # dE_i/dh_l = (V m / nu)_i * sum_T sigma_Ti * (-dq_Til)
@@ -498,7 +499,8 @@ class BCREDiscretisation:
                 (dt * ev["dB_dh"]).ravel(),
             )
         )
-        data = np.bincount(idx, weights=vals, minlength=self._nnz)
+        # float64 with weights (numpy's stubs give bincount an integer result)
+        data: np.ndarray = np.bincount(idx, weights=vals, minlength=self._nnz)
         if self._K_data is not None:
             data += (dt * self.eps_h) * self._K_data
         data[self._pos_fixed] = 0.0

@@ -107,7 +107,8 @@ class Anderson:
 
     def reset(self) -> None:
         """Forget the past iterates (the map changed)."""
-        self.xs, self.fs = [], []
+        self.xs: list[np.ndarray] = []
+        self.fs: list[np.ndarray] = []
 
     def next(self, x: np.ndarray, gx: np.ndarray) -> np.ndarray:
         """The next iterate after ``x`` whose image is ``gx``."""
@@ -201,7 +202,7 @@ class ProjectionStep:
     #: ``absorbed``), or None.
     trace = None
 
-    def __init__(self, model):
+    def __init__(self, model) -> None:
         self.model = model
         self.space = model.space
         self.volumes = model._volumes
@@ -275,6 +276,7 @@ class ProjectionStep:
             self.bare = np.asarray(bare, dtype=bool) & self.support.eligible
         loose = memory.get("loose")
         if loose is not None:
+            assert self.bare is not None  # configure() set it
             self.loose = np.asarray(loose, dtype=bool) & self.support.eligible & ~self.bare
         spill = memory.get("spill")
         self.spill = None if spill is None else np.asarray(spill, dtype=float)
@@ -464,6 +466,7 @@ class ProjectionStep:
                 # the region must hold every node the step loads, and every held node
                 add = (((load != 0) & ~held) | bare | loose) & ~reg[0]
                 if add.any():
+                    assert self.region is not None  # reg came from it
                     reg = self.region.grown(reg[0], reg[1], held, add=add, volume=vol)
             while True:
                 mask, reg_delta = (None, 0.0) if reg is None else reg
@@ -516,6 +519,8 @@ class ProjectionStep:
                 retries += 1
                 reg = None
                 if retries < ActiveRegion.max_retries:
+                    # mask came from the region's reg, which was not None
+                    assert self.region is not None and mask is not None
                     reg = self.region.grown(mask, reg_delta, held)
             warm = None  # only the first pass starts from the last step
             prev = (built, h_try, lam, sol.state)
@@ -598,7 +603,9 @@ class ProjectionStep:
                 continue
             accel.reset()
             last_mismatch = np.inf
-            changed = np.count_nonzero(new_bare != bare) + np.count_nonzero(new_contact != contact)
+            changed = int(
+                np.count_nonzero(new_bare != bare) + np.count_nonzero(new_contact != contact)
+            )
             # other held sets: the transfers from this pass's reactions where nodes stay
             # bare, and from the source and sand of the nodes that just became bare (the
             # deficits of a pass whose nodes dug are not those of the next one)

@@ -150,7 +150,7 @@ class ActiveRegion:
 
     def fits(self, mask: np.ndarray, held: np.ndarray) -> bool:
         """Whether ``mask`` holds at most :attr:`share` of the free nodes."""
-        return np.count_nonzero(mask & ~held) <= self.share * np.count_nonzero(~held)
+        return bool(np.count_nonzero(mask & ~held) <= self.share * np.count_nonzero(~held))
 
     def first(self, load: np.ndarray, volume: float, held: np.ndarray, always=None):
         """The region of a step, ``(mask, delta)``: the seed (the nodes that carried flux

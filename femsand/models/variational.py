@@ -545,12 +545,14 @@ class VariationalModel(EngineModel):
         """Nodes held bare now: the steep faces without sand, and the nodes next to a
         pile's contact line that P1 would draw below the support
         (:mod:`femsand.models.steep`)."""
+        assert self.stepper.bare is not None  # configure() set it
         return self.stepper.bare.copy()
 
     def covered(self) -> np.ndarray:
         """Triangles whose slope is bounded by ``k`` now: all but those with a bare
         node, those a pile's contact line crosses at a loose node and the steep ones
         with an open node (see :mod:`femsand.models.steep`)."""
+        assert self.stepper.bare is not None  # configure() set it
         return self.stepper.bounds(self.stepper.bare, self.stepper.contact_tris) == self.k
 
     def record(self, state: dict) -> dict:

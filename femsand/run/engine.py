@@ -52,7 +52,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 
@@ -144,7 +144,7 @@ class ModelProtocol(Protocol):
 class RunState:
     """Where a run stands: what the trackers see and what a checkpoint keeps."""
 
-    model: object
+    model: ModelProtocol
     schedule: Schedule
     state: dict
     history: History
@@ -344,6 +344,7 @@ def run_model(
         check_writable(checkpoint, "checkpoint file")
     t_end = schedule.t_end
     dt_min = 1e-10 * t_end
+    control: AdaptiveSteps | FixedSteps
     if dt is None:
         control = AdaptiveSteps(dt0 or 1e-6 * t_end, dt_max or t_end / 20.0, dt_min)
     else:
@@ -387,7 +388,7 @@ def run_model(
                 model.configure(pending.pop(0)[1])
             model.restore_solver_memory(memory)
         run.memory = model.solver_memory()
-        trackers = []
+        trackers: list[SeriesTracker | CheckpointTracker | CallbackTracker | ProgressTracker] = []
         stack.callback(_close, trackers)
         if output:
             run.series = SeriesTracker(output, model.space.mesh, entries)
@@ -585,8 +586,9 @@ class EngineModel:
             When a step fails and cannot be retried with a smaller one; the message
             names the step, the time and the residual reached.
         """
+        # the subclasses (the models) provide what ModelProtocol asks for
         return run_model(
-            self,
+            cast(ModelProtocol, self),
             t_end,
             dt,
             output=output,

@@ -8,6 +8,8 @@ diagnostics (``max_slope_ratio``, ``rolling_volume``, ...) through its ``record`
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from femsand.analysis import diagnostics
@@ -109,9 +111,9 @@ class History:
             diagnostics.balance_error(lv["stored_volume"][-1], lv["inflow"][-1], lv["outflow"][-1])
         )
 
-    def arrays(self) -> dict[str, np.ndarray]:
+    def arrays(self) -> dict[str, Any]:
         """Every column as an array: time levels, per-step columns, outflow per part."""
-        out = {k: np.asarray(v, dtype=float) for k, v in self.levels.items()}
+        out: dict[str, Any] = {k: np.asarray(v, dtype=float) for k, v in self.levels.items()}
         out.update(
             {k: np.asarray(v, dtype=STEP_COLUMNS.get(k, float)) for k, v in self.steps.items()}
         )

@@ -118,7 +118,7 @@ class Schedule:
         steps of this schedule and the run continues, to a later ``t_end`` too.
         """
         if (dt is None) != (self.dt is None) or (
-            dt is not None and not math.isclose(dt, self.dt, rel_tol=1e-12)
+            dt is not None and self.dt is not None and not math.isclose(dt, self.dt, rel_tol=1e-12)
         ):
             old = "adaptive" if dt is None else f"dt = {dt:g}"
             new = "adaptive" if self.dt is None else f"dt = {self.dt:g}"

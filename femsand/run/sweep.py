@@ -130,7 +130,9 @@ def value_text(v) -> str:
 # ------------------------------------------------------------------ --vary specs
 def _split_top(text: str) -> list[str]:
     """Split at the commas that are not inside brackets, braces or quotes."""
-    out, depth, quote, cur = [], 0, "", []
+    out: list[str] = []
+    cur: list[str] = []
+    depth, quote = 0, ""
     for c in text:
         if quote:
             quote = "" if c == quote else quote

@@ -108,6 +108,7 @@ def _worker_name() -> str:
 
 
 def _build(task: RunTask):
+    output: str | None
     if task.build is not None:
         build = task.build
         if isinstance(build, bytes):
@@ -135,6 +136,8 @@ def _build(task: RunTask):
     else:
         from femsand.io.case import validate
 
+        # a task without a function is a case file's (see femsand.run.cluster)
+        assert task.raw is not None and task.case_path is not None
         case = validate(task.raw, Path(task.case_path))
         model = case.make_model(case.domain())
         prefix = str(Path(task.folder) / task.name)

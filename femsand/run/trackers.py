@@ -17,7 +17,7 @@ class SeriesTracker:
     """The VTU / PVD series (one frame per accepted step, ``t = 0`` included) and the
     history CSV next to the PVD, both rewritten atomically after every step."""
 
-    def __init__(self, prefix, mesh, entries=None):
+    def __init__(self, prefix, mesh, entries=None) -> None:
         self.writer = SeriesWriter(prefix, mesh.p, mesh.t, entries=entries)
         self.csv = self.writer.pvd.with_suffix(".csv")
         self.csv_t: float | None = None  # last time the history CSV on disk reaches

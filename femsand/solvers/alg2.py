@@ -100,7 +100,8 @@ def solve_alg2(
     x = np.zeros(problem.n) if x is None or x.shape != (problem.n,) else x.copy()
     p = warm.get("p")
     lam = warm.get("lam")
-    if p is None or p.shape != (problem.ntri, 2):
+    # a warm state without lam (it holds both p and lam, or neither) starts cold too
+    if p is None or lam is None or p.shape != (problem.ntri, 2):
         p = project_discs(problem.gradients(x), k)
         lam = np.zeros((problem.ntri, 2))
     c = problem.c

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -123,7 +124,7 @@ def solve_clarabel(
     z = np.asarray(sol.z, dtype=float) / beta
     # Clarabel: P x + q + A^T z = 0  =>  M x - b - Gx^T(area z1) - Gy^T(area z2) = 0
     lam = -np.column_stack((z[1::3], z[2::3]))
-    residuals = {
+    residuals: dict[str, Any] = {
         "gap_rel": float(info.gap_rel),
         "gap_abs": float(info.gap_abs),
         "res_primal": float(info.res_primal),

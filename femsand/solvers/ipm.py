@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import time
+from typing import Protocol
 
 import numpy as np
 
@@ -47,16 +48,19 @@ class _Newton:
     """The reduced Newton system of the current iterate: factorised once per iteration,
     solved for the predictor, the correctors and the refinement steps."""
 
+    #: the scaling of the iteration (set by :meth:`factor`, dropped by :meth:`release`)
+    W: NTScaling | None
+
     def __init__(self, problem: ProjectionProblem, cmap: ConeMap, cache: NewtonCache):
         self.M, self.cmap = problem.M, cmap
         self.fac, self.asm = cache.fac, cache.asm
         self.a2 = problem.area * problem.area
-        self.nb = max(np.linalg.norm(problem.b), 1e-300)
-        self.nh = max(np.linalg.norm(cmap.h), 1e-300)
+        self.nb = max(float(np.linalg.norm(problem.b)), 1e-300)
+        self.nh = max(float(np.linalg.norm(cmap.h)), 1e-300)
         self.factorizations = self.solves = 0
         self.t_assemble = 0.0
 
-    def factor(self, W: NTScaling) -> None:
+    def factor(self, W: NTScaling) -> bool:
         r"""Assemble and factorise :math:`H = M + \sum_T A_T^2 \eta_T^{-2} G_T^T
         (I + 2 w_T w_T^T) G_T`; retry with a tiny diagonal shift when ``H`` is
         numerically indefinite (the refinement then corrects the steps for it).
@@ -81,6 +85,7 @@ class _Newton:
         """Eliminate ds, dz: ``H dx = rhs_x + A^T W^-1 (W^-1 rhs_z - lam \\ rc)``;
         returns ``dx, W^-1 ds, W dz``."""
         W, A = self.W, self.cmap
+        assert W is not None  # factor() set it for this iteration
         u = jdiv(self.lam, rc, self.lnrm)
         v = W.winv2(rhs_z)
         v -= W.winv(u)
@@ -106,11 +111,13 @@ class _Newton:
         """The right-hand sides ``-rx, -rz`` that the predictor and every Mehrotra
         corrector of this iteration share; ``W^-2 rz`` is computed once for all."""
         self._rx, self._rz = rx, rz
+        assert self.W is not None  # factor() set it for this iteration
         self._w2rz = self.W.winv2(rz)
 
     def direction(self, rc):
         """:meth:`reduced` for the right-hand sides of :meth:`set_residuals`."""
         W, A = self.W, self.cmap
+        assert W is not None  # factor() set it for this iteration
         u = jdiv(self.lam, rc, self.lnrm)
         v = W.winv(u)
         v += self._w2rz
@@ -132,8 +139,9 @@ class _Newton:
         ``M dx + A^T W^-1 dzt = rhs_x``, ``A dx + W dst = rhs_z``,
         ``lam o (dst + dzt) = rc``, kept while it halves the residual."""
         W, A = self.W, self.cmap
+        assert W is not None  # factor() set it for this iteration
         dx, dst, dzt = step
-        nrc = max(np.linalg.norm(rc), 1e-300)
+        nrc = max(float(np.linalg.norm(rc)), 1e-300)
         best = None
         for it in range(passes + 1):
             # residuals of the full system, built in place (every (3, T) temporary
@@ -174,6 +182,7 @@ def _mehrotra_correctors(newton: _Newton, ll, sigma_mu, step, amax, rc, count, s
     """Extra correctors: the second-order term recomputed from the corrected direction,
     kept while it lengthens the step."""
     W = newton.W
+    assert W is not None  # the iteration's factor() set it
     for _ in range(count):
         if amax >= 1.0 / step_fraction:
             break
@@ -193,6 +202,7 @@ def _centrality_correctors(newton: _Newton, sigma_mu, step, amax, rc, count, ste
     """Gondzio's centrality correctors: aim the complementarity of a 1.5 times longer trial
     step at the band ``[0.1, 10] sigma mu``, eigenvalue by eigenvalue of each cone."""
     W, lam = newton.W, newton.lam
+    assert W is not None  # the iteration's factor() set it
     n, T = newton.M.shape[0], lam.shape[1]
     dx, dst, dzt = step
     for _ in range(count):
@@ -456,7 +466,9 @@ def solve_ipm(
         z[0] = zeta
     # iterates stored for the next solve's warm start: the first one below each level
     to_store = sorted(map(float, warm_levels), reverse=True) if warm_start == "iterate" else []
-    stored_levels, stored_x, stored_z = [], None, None
+    stored_levels: list[float] = []
+    stored_x: np.ndarray | None = None
+    stored_z: np.ndarray | None = None
 
     iters = 0
     refine = 0
@@ -473,7 +485,7 @@ def solve_ipm(
         rz -= h
         gap = float(np.vdot(s, z))
         pres = np.linalg.norm(rz) / newton.nh
-        dres = np.linalg.norm(rx) / max(newton.nb, np.linalg.norm(Mx))
+        dres = np.linalg.norm(rx) / max(newton.nb, float(np.linalg.norm(Mx)))
         # the flux's work sum_T A_T k_T |lam_T| scales the gap too: a step whose answer
         # barely moves (a full pile passing all its sand on) has x = 0
         work = float(h[0] @ z[0])
@@ -483,6 +495,7 @@ def solve_ipm(
             if stored_x is None:  # one block for all levels (8 n + 24 T bytes per level)
                 nl = len(to_store)
                 stored_x, stored_z = np.empty((nl, n)), np.empty((nl, 3, T))
+            assert stored_z is not None  # allocated together with stored_x
             i = len(stored_levels)
             stored_levels.append(to_store.pop(0))
             stored_x[i] = x
@@ -647,7 +660,7 @@ def warm_point(
     """
 
     class _Scale:
-        nb = max(np.linalg.norm(problem.b), 1e-300)
+        nb = max(float(np.linalg.norm(problem.b)), 1e-300)
 
     return _warm_point(
         warm_state(warm), problem, ConeMap(problem), _Scale, warm_kappa, warm_shift, warm_shift_max
@@ -716,7 +729,13 @@ def _pack_iterates(levels, xs, zs) -> dict:
     return {"warm_levels": np.array(levels), "warm_x": xs[:k], "warm_z": zs[:k]}
 
 
-def _warm_point(wst: dict, problem, cmap: ConeMap, newton: _Newton, kappa, shift, shift_max):
+class _NormOfB(Protocol):
+    """What :func:`_warm_point` reads of its ``newton``: ``nb``, the norm of ``b``."""
+
+    nb: float
+
+
+def _warm_point(wst: dict, problem, cmap: ConeMap, newton: _NormOfB, kappa, shift, shift_max):
     """The warm start ``(how, level, x, s, z)`` from the previous solve's state, or None
     (cold start).
 

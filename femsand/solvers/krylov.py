@@ -203,7 +203,8 @@ class NewtonSolver:
         self.prune = bool(prune)
         self.order = order
         self.J: sp.csr_matrix | None = None
-        self._lu = None  # SuperLU of the current J (direct, or after a fallback)
+        # SuperLU of the current J (direct, or after a fallback)
+        self._lu: spla.SuperLU | PermutedLU | None = None
         self._pc = None  # preconditioner (callable on scaled residuals)
         self._n0: int | None = None  # iterations of the first solve after a rebuild
         self._rebuild = True
@@ -293,6 +294,8 @@ class NewtonSolver:
         tic = time.perf_counter()
         try:
             if self.method == "direct" or self._lu is not None:
+                if self._lu is None:  # the direct factorisation of J failed in set_matrix
+                    raise RuntimeError("NewtonSolver.solve: the current matrix is singular")
                 return self._lu.solve(b)
             if self._pc is None:
                 return self._fallback(b, None, "no preconditioner")
@@ -301,9 +304,11 @@ class NewtonSolver:
             self.stats["solve_seconds"] += time.perf_counter() - tic
 
     def _krylov(self, b: np.ndarray) -> np.ndarray:
-        stale = not self._pc_fresh and self._n0 is not None
+        n0 = self._n0
         # with a preconditioner from an older matrix, give up early and rebuild it
-        cap = min(self.maxiter, int(self.growth * self._n0) + 2) if stale else self.maxiter
+        cap = self.maxiter
+        if not self._pc_fresh and n0 is not None:
+            cap = min(self.maxiter, int(self.growth * n0) + 2)
         x, res, its = self._gmres(b, cap)
         total = its
         if not res <= self.rtol and not self._pc_fresh:
@@ -368,4 +373,5 @@ class NewtonSolver:
             )
         self._factorize()
         self._rebuild = True
+        assert self._lu is not None  # _factorize() set it or raised
         return self._lu.solve(b)

@@ -149,6 +149,6 @@ class SPDSolver:
             raise ConvergenceError(
                 f"{self.method} linear solve reached relative residual {res:.3e} "
                 f"(tolerance {limit:.1e}, n = {b.size})",
-                residual=res,
+                residual=float(res),
             )
         return x

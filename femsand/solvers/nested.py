@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -512,6 +513,7 @@ class NestedSolver:
                 its.append(sol.iterations)
                 cost += sol.iterations
                 break
+            extra: dict[str, Any]  # keyword arguments of solve_ipm
             if self.coarse == "warm" or (self.coarse == "coarsest" and i == 0):
                 # solved to the end: its deeper iterates start its next step
                 extra = dict(warm_levels=(L, 1e-3, 3e-4))
@@ -541,7 +543,8 @@ def _dual_residual(problem: ProjectionProblem, start) -> float:
     x, _, z = start
     Mx = problem.M @ x
     r = Mx - problem.b + ConeMap(problem).transpose(z)
-    return float(np.linalg.norm(r) / max(np.linalg.norm(problem.b), np.linalg.norm(Mx), 1e-300))
+    scale = max(float(np.linalg.norm(problem.b)), float(np.linalg.norm(Mx)), 1e-300)
+    return float(np.linalg.norm(r) / scale)
 
 
 def _into_cones(problem: ProjectionProblem, start):

@@ -18,6 +18,7 @@ or SuperLU; :class:`NewtonCache` keeps both between the steps of a run on one me
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -260,7 +261,8 @@ class Factor:
         self.binding = binding
         self.backend = "superlu" if binding is None else "cholmod"
         self.lower = binding is not None
-        self._f = None
+        # the factor: a CHOLMOD factor (cvxopt or scikit-sparse) or a SuperLU object
+        self._f: Any = None
         self._cvx = None  # cvxopt: the spmatrix of the pattern and its diagonal slots
         self.perm: np.ndarray | None = None  # fill-reducing ordering (cvxopt), else AMD
         self.time_factor = 0.0  # seconds in numeric factorisations

@@ -151,7 +151,7 @@ def kkt_residuals(problem: ProjectionProblem, x: np.ndarray, lam: np.ndarray) ->
     ``|sum_T a_T mu_T (k_T - |g_T|)| / sum_T a_T mu_T k_T``."""
     g = problem.gradients(x)
     r = problem.stationarity_residual(x, lam)
-    scale = max(np.linalg.norm(problem.b), np.linalg.norm(problem.M @ x), 1e-300)
+    scale = max(float(np.linalg.norm(problem.b)), float(np.linalg.norm(problem.M @ x)), 1e-300)
     gn = np.hypot(g[:, 0], g[:, 1])
     mu = np.hypot(lam[:, 0], lam[:, 1])
     viol = float(np.max((gn - problem.k) / problem.k, initial=0.0))

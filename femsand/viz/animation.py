@@ -105,6 +105,7 @@ def animate(
     if _is_result(pvd):
         pvd = pvd.output
     path = _as_path(pvd)
+    assert path is not None  # a path, or a result's output path, as checked above
     if path.suffix.lower() != ".pvd":
         raise InputError(f"animate needs a .pvd series, got {path}")
     iio = _import("imageio.v3", "animate")

@@ -37,6 +37,7 @@ def _select_times(source, times, time_index: int) -> list[Snapshot]:
             )
         source = out
     series = load_series(source)
+    idx: range | list[int]
     if isinstance(times, str):
         if times != "all":
             raise InputError(f"times must be 'all' or a sequence of times, got {times!r}")
@@ -201,8 +202,8 @@ def plot_profile(
 
     multi = len(snaps) > 1
     many = len(snaps) > 5  # a colour bar of time instead of one legend entry each
-    stamps = [s.time for s in snaps]
-    timed = multi and all(t is not None for t in stamps)
+    stamps = [s.time for s in snaps if s.time is not None]
+    timed = multi and len(stamps) == len(snaps)
     cmap = mpl.colormaps["viridis"]
     if timed and stamps[-1] > stamps[0]:
         norm = mpl.colors.Normalize(stamps[0], stamps[-1])
@@ -221,6 +222,7 @@ def plot_profile(
         ax.plot(dist, sup, color="#8a7652", lw=1.0)
     styles = {"h": "-", "thickness": "-."}
     single_colors = {"h": "C0", "thickness": "C1"}
+    label: str | None
     for snap, color in zip(snaps, colors):
         for f in nodal:
             if not multi:
@@ -455,6 +457,7 @@ def plot_history(source, png=None, *, balance: bool = True, title: str | None = 
         )
     ax.set_title(title)
     if lower:
+        assert inflow is not None  # lower says so
         out = outflow if outflow is not None else np.zeros_like(vol)
         scale = np.maximum(np.maximum(np.abs(inflow), np.abs(stored)), 1e-300)
         err = np.abs(stored - (inflow - out)) / scale

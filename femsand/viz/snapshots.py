@@ -3,6 +3,7 @@ a PVD series or one VTU file."""
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -175,6 +176,7 @@ def _from_result(res) -> Snapshot:
     if callable(tags):
         pd["boundary"] = np.asarray(tags())
     times = getattr(res, "times", None)
+    time: float | None
     if times is not None and len(times):
         time = float(np.asarray(times)[-1])
     else:
@@ -266,7 +268,7 @@ def _pick(n: int, time_index: int) -> int:
     return int(time_index) % n
 
 
-def load_series(source) -> list[tuple[float, Callable[[], Snapshot]]]:
+def load_series(source) -> list[tuple[float | None, Callable[[], Snapshot]]]:
     """The steps of a series, as ``(time, load)`` pairs (``load()`` reads the step).
 
     Parameters
@@ -289,7 +291,7 @@ def load_series(source) -> list[tuple[float, Callable[[], Snapshot]]]:
         snap = _from_result(source)
         return [(snap.time, lambda: snap)]
     if path.suffix.lower() == ".pvd":
-        return [(t, (lambda f=f, t=t: _read_vtu(Path(f), t))) for t, f in _series_entries(path)]
+        return [(t, functools.partial(_read_vtu, Path(f), t)) for t, f in _series_entries(path)]
     return [(_vtu_time(path), lambda: _read_vtu(path, _vtu_time(path)))]
 
 

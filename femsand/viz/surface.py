@@ -203,7 +203,8 @@ class _Scene:
             dp = np.array([display(p) for p in pts])[:, :2]
             lo, hi = dp.min(axis=0), dp.max(axis=0)
             fz = display(cam.focal_point)[2]
-            shift = world(*target, fz) - world(*(0.5 * (lo + hi)), fz)
+            mid = 0.5 * (lo + hi)
+            shift = world(target[0], target[1], fz) - world(mid[0], mid[1], fz)
             cam.position = tuple(np.array(cam.position) - shift)
             cam.focal_point = tuple(np.array(cam.focal_point) - shift)
             ext = np.maximum(hi - lo, 1.0)
