@@ -348,3 +348,421 @@ def test_the_first_step_on_a_bare_face_needs_no_region_retry():
     assert res.region_retries.max() == 0
     assert res.region_fraction.max() < 0.5
     _check(res, model)
+
+
+# ---------------------------------------------------------------- the building blocks
+
+
+def _jittered(n, seed, rough=True):
+    """A jittered n x n grid on the unit square, a support below zero (so that heights
+    and thicknesses differ in sign: random, or a parabola steep only on one side),
+    random k per triangle, every third boundary node open: the space, support, k, open
+    mask, SteepSupport and the smallest k at each node."""
+    import skfem
+
+    rng = np.random.default_rng(seed)
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    p = mesh.p.copy()
+    inner = (p > 1e-9).all(axis=0) & (p < 1 - 1e-9).all(axis=0)
+    p[:, inner] += 0.3 / (n - 1) * rng.uniform(-0.5, 0.5, (2, inner.sum()))
+    mesh = skfem.MeshTri(p, mesh.t)
+    S = p1_space(mesh)
+    # the rough support on levels 1/4 apart: neighbours at the same height
+    h0 = -2.0 + (np.round(4 * rng.uniform(-1, 1, p.shape[1])) / 4 if rough else 1.5 * p[0] ** 2)
+    k = rng.uniform(0.5, 2.0, S.area.size)
+    open_mask = np.zeros(p.shape[1], dtype=bool)
+    open_mask[np.flatnonzero(~inner)[::3]] = True
+    k_node = np.full(p.shape[1], np.inf)
+    np.minimum.at(k_node, mesh.t.ravel(), np.tile(k, 3))
+    return rng, S, h0, k, open_mask, SteepSupport(S, h0, k, open_mask), k_node
+
+
+def _neighbours(ss):
+    nb = [[] for _ in range(ss.nnodes)]
+    for (a, b), length in zip(ss.edges.T, ss.length):
+        nb[a].append((b, length))
+        nb[b].append((a, length))
+    return nb
+
+
+def _reached_by_definition(ss, k_node, bare, h, h0, eps, rounds=None):
+    """The documented rule, node by node: the level of a bare node is the highest
+    surface of a sanded neighbour no higher on the support, carried up over reached bare
+    nodes as max(e_j - k_i L_ij); reached where it exceeds h0 + eps.  ``rounds`` limits
+    the carry to that many synchronous rounds (None: to the fixed point)."""
+    nb = _neighbours(ss)
+    level = np.full(h.size, -np.inf)
+    for i in np.flatnonzero(bare):
+        for j, _ in nb[i]:
+            if not bare[j] and h[j] - h0[j] > eps and h0[j] <= h0[i]:
+                level[i] = max(level[i], h[j])
+    done = 0
+    while rounds is None or done < rounds:
+        new = level.copy()
+        for i in np.flatnonzero(bare):
+            for j, length in nb[i]:
+                if bare[j] and level[j] > h0[j] + eps and h0[j] <= h0[i]:
+                    new[i] = max(new[i], level[j] - k_node[i] * length)
+        done += 1
+        if np.array_equal(new, level):
+            break
+        level = new
+    return bare & (level > h0 + eps)
+
+
+def test_the_supports_faces_are_those_of_their_definition():
+    # steep where |grad h0| >= k (1 - 1e-6), relaxed bound |grad h0| + k, routable where
+    # an edge neighbour lies strictly lower, faces the routable nodes of steep triangles
+    for seed in range(3):
+        _, S, h0, k, open_mask, ss, _ = _jittered(7, seed, rough=False)
+        s0 = fs.diagnostics.slope(S, h0)
+        np.testing.assert_array_equal(ss.steep, s0 >= k * (1 - 1e-6))
+        np.testing.assert_allclose(ss.relaxed, s0 + k, rtol=1e-14)
+        p = S.mesh.p
+        np.testing.assert_allclose(
+            ss.length, np.linalg.norm(p[:, ss.edges[0]] - p[:, ss.edges[1]], axis=0)
+        )
+        nb = _neighbours(ss)
+        lower = np.array([any(h0[j] < h0[i] for j, _ in nb[i]) for i in range(h0.size)])
+        np.testing.assert_array_equal(ss.eligible, ~open_mask)
+        np.testing.assert_array_equal(ss.routable, lower & ~open_mask)
+        on_steep = np.isin(np.arange(h0.size), S.mesh.t[:, ss.steep])
+        np.testing.assert_array_equal(ss.faces, on_steep & lower & ~open_mask)
+        assert ss.steep.any() and (~ss.steep).any() and (lower & ~on_steep).any()
+    # a plane at exactly k is steep, one 1e-5 below k is not
+    dom = fs.Domain.disk(1.0, h=0.2)
+    S = p1_space(dom.mesh)
+    k = np.full(S.area.size, 0.8)
+    none = np.zeros(dom.nnodes, dtype=bool)
+    x, y = dom.mesh.p
+    assert SteepSupport(S, 0.8 * (0.6 * x + 0.8 * y), k, none).steep.all()
+    assert not SteepSupport(S, 0.8 * (1 - 1e-5) * x, k, none).steep.any()
+
+
+def test_route_shares_are_the_two_point_flux_of_the_support():
+    # the share of an edge i -> j (h0_j < h0_i) is (cot a + cot b) / 2 (h0_i - h0_j),
+    # a and b the angles opposite the edge, normalised over the lower edges of i; an
+    # edge whose opposite angles sum to more than pi takes 1e-3 / L (h0_i - h0_j)
+    import skfem
+
+    for seed, jitter in ((0, 0.0), (1, 0.08), (2, 0.08)):
+        # the regular grid (right angles: weight 0 on the diagonals) and jittered ones
+        # (obtuse pairs); the support on levels 1/4 apart (flat edges, drops of 1)
+        rng = np.random.default_rng(seed)
+        mesh = skfem.MeshTri.init_tensor(np.linspace(0, 1, 6), np.linspace(0, 1, 6))
+        p = mesh.p.copy()
+        inner = (p > 1e-9).all(axis=0) & (p < 1 - 1e-9).all(axis=0)
+        p[:, inner] += jitter * rng.uniform(-1, 1, (2, inner.sum()))
+        mesh = skfem.MeshTri(p, mesh.t)
+        S = p1_space(mesh)
+        h0 = np.round(4 * rng.uniform(0, 2, p.shape[1])) / 4
+        ss = SteepSupport(S, h0, np.ones(S.area.size), ~inner)
+        weight = {}
+        for tri in mesh.t.T:
+            for c in range(3):
+                i, j, o = tri[c], tri[(c + 1) % 3], tri[(c + 2) % 3]
+                u, v = p[:, i] - p[:, o], p[:, j] - p[:, o]
+                cot = (u @ v) / abs(u[0] * v[1] - u[1] * v[0])
+                key = (min(i, j), max(i, j))
+                weight[key] = weight.get(key, 0.0) + 0.5 * cot
+        src, dst, share = ss._routing[:3]
+        assert any(w <= 0 for w in weight.values())  # the fall-back is exercised
+        drops = np.abs(np.diff(h0[ss.edges], axis=0))
+        assert (drops == 0).any() and (drops == 1).any()
+        raw = {}
+        for i, j in zip(src, dst):
+            w = weight[(min(i, j), max(i, j))]
+            if w <= 0:
+                w = 1e-3 / np.linalg.norm(p[:, i] - p[:, j])
+            raw[(i, j)] = w * (h0[i] - h0[j])
+        total = {}
+        for (i, _), w in raw.items():
+            total[i] = total.get(i, 0.0) + w
+        want = [raw[(i, j)] / total[i] for i, j in zip(src, dst)]
+        np.testing.assert_allclose(share, want, rtol=1e-10)
+        # every descending edge of a routable node is a route, and only those
+        routes = {(i, j) for i, j in zip(src, dst)}
+        expect = set()
+        for a, b in ss.edges.T:
+            hi, lo = (a, b) if h0[a] > h0[b] else (b, a)
+            if h0[a] != h0[b] and ss.routable[hi]:
+                expect.add((hi, lo))
+        assert routes == expect
+
+
+def test_route_carries_the_throughput_of_each_bare_node_by_its_shares():
+    dom, ss = _hill_support(0.1)
+    src, dst, share = ss._routing[:3]
+    bare = ss.faces.copy()
+    a = np.where(bare, 1.0 + np.arange(dom.nnodes) % 3, 0.0)
+    delivered, carried, through = ss.route(bare, a)
+    np.testing.assert_allclose(carried, np.where(bare[src], share * through[src], 0.0))
+    # what arrives at a bare node is what it passes on, less its own absorbed volume
+    into = np.bincount(dst, carried, dom.nnodes)
+    np.testing.assert_allclose((through - a)[bare], into[bare], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(delivered[~bare], into[~bare], rtol=1e-12, atol=1e-14)
+    assert np.all(through[~bare] == 0.0)
+    # nothing absorbed, or no bare node: nothing moves
+    for b, v in ((bare, np.where(bare, 0.0, 1.0)), (np.zeros_like(bare), np.ones(dom.nnodes))):
+        d, c, t = ss.route(b, v)
+        assert c is None and not d.any() and not t.any() and d.shape == t.shape == (dom.nnodes,)
+
+
+def test_flux_of_routed_volumes_is_their_momentum_shared_by_area():
+    # a route carrying f from x_i to x_j during dt adds f (x_j - x_i) / dt to the
+    # integral of q, on the triangles of its edge only, the same q on each of them (on a
+    # support that descends along almost every edge: routes on every triangle)
+    rng, S, h0, k, _, _, _ = _jittered(7, 3, rough=False)
+    ss = SteepSupport(S, h0, k, np.zeros(h0.size, dtype=bool))
+    src, dst = ss._routing[:2]
+    p = S.mesh.p
+    carried = rng.random(src.size)
+    dt = 0.37
+    q = ss.flux(carried, dt)
+    want = (carried * (p[:, dst] - p[:, src])).sum(axis=1) / dt
+    np.testing.assert_allclose(S.area @ q, want, rtol=1e-12)
+    sides = {}  # the triangles on each edge
+    for tri, nodes in enumerate(S.mesh.t.T):
+        for c in range(3):
+            sides.setdefault(frozenset((nodes[c], nodes[(c + 1) % 3])), []).append(tri)
+    on_routes = {t for e in zip(src, dst) for t in sides[frozenset(e)]}
+    assert on_routes == set(range(S.area.size))
+    for r in range(src.size):
+        one = np.zeros(src.size)
+        one[r] = 2.0
+        q = ss.flux(one, dt)
+        tris = np.flatnonzero(np.abs(q).sum(axis=1) > 0)
+        assert sorted(tris.tolist()) == sorted(sides[frozenset((src[r], dst[r]))])
+        np.testing.assert_allclose(q[tris], np.tile(q[tris[0]], (tris.size, 1)), rtol=1e-12)
+        np.testing.assert_allclose(
+            S.area[tris] @ q[tris], 2.0 * (p[:, dst[r]] - p[:, src[r]]) / dt, rtol=1e-12
+        )
+
+
+def test_reached_bare_nodes_follow_their_definition():
+    # the first ring exactly (no carry where k is infinite), and with the carry the
+    # fixed point of the carry (a level that grew is carried on even where the reached
+    # set did not change in that round)
+    from femsand.models.steep import reached
+
+    for seed in range(200):
+        rng, S, h0, k, open_mask, ss, k_node = _jittered(7, seed)
+        n = h0.size
+        bare = ss.eligible & (rng.random(n) < 0.6)
+        # thicknesses on levels 1/16 apart, eps one of them: the comparisons are exact
+        h = np.where(bare, h0, h0 + np.clip(np.round(16 * rng.uniform(-0.1, 1.0, n)) / 16, 0, None))
+        eps = 1 / 16
+        direct = _reached_by_definition(ss, k_node, bare, h, h0, eps, rounds=0)
+        got = reached(ss, np.full(n, np.inf), bare, h, h0, eps)
+        np.testing.assert_array_equal(got, direct)
+        got = reached(ss, k_node, bare, h, h0, eps)
+        full = _reached_by_definition(ss, k_node, bare, h, h0, eps)
+        np.testing.assert_array_equal(got, full, err_msg=f"seed {seed}")
+        assert not (got & ~bare).any()
+
+
+def test_reached_carries_a_pile_up_a_bare_chain_at_the_critical_slope():
+    # a ramp of bare nodes above a pile of level H: the level falls by k per unit length
+    # along the chain, and the nodes where it stays above the support by eps are reached
+    import skfem
+
+    from femsand.models.steep import reached
+
+    x = np.linspace(0.0, 1.0, 11)
+    mesh = skfem.MeshTri.init_tensor(x, np.array([0.0, 0.05]))
+    S = p1_space(mesh)
+    px, py = mesh.p
+    s, kk, H, eps = 0.5, 0.2, 0.55, 1e-3
+    h0 = s * px
+    ss = SteepSupport(S, h0, np.full(S.area.size, kk), px == px.max())
+    k_node = np.full(h0.size, kk)
+    bare = (px > 0.25) & ss.eligible
+    h = np.where(bare, h0, H)  # the pile's surface is flat below x = 0.3
+    got = reached(ss, k_node, bare, h, h0, eps)
+    x0 = x[x > 0.25].min()
+    # first bare column: sand at the same height next to it (h0 <= h0 of the bare node)
+    # along the bottom row, the level H - k (x - x0) from the first bare column on
+    level = H - kk * (px - x0)
+    want = bare & (level > h0 + eps)
+    assert want.sum() >= 4 and (bare & ~want).any()
+    np.testing.assert_array_equal(got, want)
+
+
+def _spilled_by_definition(ss, k_node, held, candidates, h, h0):
+    """The documented rule, node by node: a candidate all of whose lower neighbours are
+    held (and that has one), standing more than k L above the support of one of them,
+    spills and is held from then on; to the fixed point."""
+    nb = _neighbours(ss)
+    held, out = held.copy(), np.zeros(h.size, dtype=bool)
+    grew = True
+    while grew:
+        grew = False
+        for j in np.flatnonzero(candidates & ~out):
+            lower = [(i, length) for i, length in nb[j] if h0[i] < h0[j]]
+            if all(held[i] for i, _ in lower) and any(
+                h[j] - h0[i] > k_node[j] * length * (1 + 1e-9) for i, length in lower
+            ):
+                out[j] = held[j] = grew = True
+    return out
+
+
+def test_spilled_nodes_follow_their_definition():
+    from femsand.models.steep import spilled
+
+    for seed in range(40):
+        rng, S, h0, k, open_mask, ss, k_node = _jittered(7, seed)
+        n = h0.size
+        held = open_mask | (ss.eligible & (rng.random(n) < 0.5))
+        h = np.where(held, h0, h0 + rng.uniform(0.0, 0.6, n))
+        candidates = ~held & ss.routable & (rng.random(n) < 0.8)
+        got = spilled(ss, k_node, held, candidates, h, h0)
+        want = _spilled_by_definition(ss, k_node, held, candidates, h, h0)
+        np.testing.assert_array_equal(got, want)
+        assert not (got & ~candidates).any()
+
+
+def test_a_node_at_the_critical_slope_over_a_held_neighbour_does_not_spill():
+    # a ramp whose lowest column is held: the column above holds sand standing exactly
+    # k L above it (supported by the relaxed triangle), and spills once it stands higher
+    import skfem
+
+    from femsand.models.steep import spilled
+
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 1, 6), np.linspace(0, 1, 3))
+    S = p1_space(mesh)
+    x = mesh.p[0]
+    h0 = 0.5 * x
+    kk = 0.3
+    ss = SteepSupport(S, h0, np.full(S.area.size, kk), np.zeros(x.size, dtype=bool))
+    k_node = np.full(x.size, kk)
+    held = x == 0.0
+    col = np.isclose(x, 0.2)
+    for above, spills in ((0.0, False), (1e-6, True)):
+        h = h0.copy()
+        h[col] = kk * 0.2 * (1.0 + above)  # k L over the held node on its row (h0 = 0)
+        got = spilled(ss, k_node, held, col, h, h0)
+        assert got[col].all() == spills and not got[~col].any()
+
+
+# ---------------------------------------------------------------- the model's bare set
+
+
+def _sloped_pile():
+    """A pile on a gentle, wavy slope: no steep face, its contact line crosses
+    triangles at loose nodes (relaxed as contact triangles at the end of the run)."""
+    dom = fs.Domain.disk(1.0, h=0.05)
+    model = fs.VariationalModel(
+        dom,
+        k=1.0,
+        support=lambda x, y: 0.4 * x + 0.2 * np.sin(3 * y),
+        source=fs.PointSource((0.2, 0.1), 1.0),
+    )
+    return dom, model, model.run(t_end=0.4, dt=0.05)
+
+
+def test_covered_triangles_are_those_bounded_by_k_and_bare_is_a_copy():
+    # on the hill (bare nodes) and on a wavy slope (contact triangles at loose nodes)
+    for dom, model, res in (_run(0.1, _hill, 0.1), _sloped_pile()):
+        S, step = model.space, model.stepper
+        t = S.mesh.t
+        bare = model.bare
+        contact = step.contact_tris
+        if contact is None:
+            contact = np.zeros(t.shape[1], dtype=bool)
+        open_ = np.isin(np.arange(dom.nnodes), dom.open_nodes)
+        relaxed = bare[t].any(axis=0) | contact | (model.faces.steep & open_[t].any(axis=0))
+        np.testing.assert_array_equal(model.covered(), ~relaxed)
+        assert relaxed.any() and (~relaxed).any()
+        np.testing.assert_array_equal(res.bare, bare)
+        bare[:] = ~bare  # the model's own set is not changed through it
+        assert np.array_equal(model.bare, ~bare) and model.bare is not model.stepper.bare
+    assert contact.any()
+
+
+def test_the_first_step_of_a_run_may_be_unsettled_as_often_as_any_other():
+    from femsand.models.projection_step import Unsettled
+
+    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
+    model = fs.VariationalModel(dom, k=K, support=_pit, source=fs.PointSource((0, 0), 1.0))
+    step, calls = model.step, []
+
+    def first_unsettled(h, t, dt, warm=None):
+        calls.append(t)
+        if len(calls) <= model.max_unsettled_retries:
+            raise Unsettled("the passes of the step did not settle", residual=1.0, iterations=1)
+        return step(h, t, dt, warm)
+
+    model.step = first_unsettled
+    for _ in range(2):  # a second run starts the count again
+        calls.clear()
+        res = model.run(t_end=0.1, dt=0.05)
+        assert res.rejected == model.max_unsettled_retries and res.times[-1] == pytest.approx(0.1)
+    _check(res, model)
+
+
+def test_steps_that_do_not_settle_now_and_then_do_not_add_up():
+    # the first try of five steps is unsettled (more than the retries allowed in a row):
+    # each is taken shorter, and the count of unsettled steps in a row starts again
+    # after each step that settled
+    from femsand.models.projection_step import Unsettled
+
+    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
+    model = fs.VariationalModel(dom, k=K, support=_pit, source=fs.PointSource((0, 0), 1.0))
+    step, tried = model.step, set()
+
+    def first_tries_unsettled(h, t, dt, warm=None):
+        mark = round(t / 0.05, 6)
+        if t > 0 and mark == int(mark) and mark not in tried:
+            tried.add(mark)
+            raise Unsettled("the passes of the step did not settle", residual=1.0, iterations=1)
+        return step(h, t, dt, warm)
+
+    model.step = first_tries_unsettled
+    res = model.run(t_end=0.3, dt=0.05)
+    assert len(tried) == 5 > model.max_unsettled_retries and res.rejected == 5
+    assert res.times[-1] == pytest.approx(0.3)
+    _check(res, model)
+
+
+def test_a_checkpoint_keeps_the_bare_set_and_drops_earlier_versions_memory():
+    _, model, _ = _run(0.1, _hill, 0.1)
+    mem = model.solver_memory()
+    assert {"bare", "loose", "region_seed", "region_halo"} <= set(mem)
+    other = fs.VariationalModel(
+        model.domain, k=K, support=_hill, source=fs.PointSource((0, 0), 1.0)
+    )
+    iterate = np.arange(3.0)  # an interior-point iterate kept for the warm start
+    other.restore_solver_memory({**mem, "steep_bare": np.ones(3), "s": iterate})
+    np.testing.assert_array_equal(other.bare, model.bare)
+    assert set(other._warm) == {"s"} and other._warm["s"] is iterate
+    keep = ("bare", "loose", "region_seed", "region_halo", "spill", "region_lam")
+    other.restore_solver_memory({k: v for k, v in mem.items() if k in keep})
+    assert other._warm is None
+
+
+def test_a_pour_switched_on_and_off_inside_steps_is_counted_exactly():
+    # a source of rate 2 on for 0.03 <= t < 0.13 over steps of 0.05: each step's inflow
+    # is twice the part of the step inside the window, and the volume on the hill (its
+    # apex bare) is what came in
+    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
+    pour = fs.PointSource((0.0, 0.0), 2.0).between(0.03, 0.13)
+    model = fs.VariationalModel(dom, k=K, support=_hill, source=pour)
+    res = model.run(t_end=0.2, dt=0.05)
+    np.testing.assert_allclose(np.diff(res.inflow), [0.04, 0.1, 0.06, 0.0], rtol=1e-12, atol=1e-15)
+    _check(res, model)
+    assert res.bare.any()
+
+
+def test_a_step_that_stays_unsettled_down_to_the_smallest_step_reports_its_residual():
+    from femsand.models.projection_step import Unsettled
+
+    dom = fs.Domain.disk(1.0, h=0.1, points=[(0.0, 0.0)])
+    model = fs.VariationalModel(dom, k=K, support=_pit, source=fs.PointSource((0, 0), 1.0))
+    model.max_unsettled_retries = 1000  # the smallest step comes first
+
+    def never(h, t, dt, warm=None):
+        raise Unsettled("the passes of the step did not settle", residual=0.25, iterations=7)
+
+    model.step = never
+    with pytest.raises(fs.ConvergenceError, match=r"residual 2\.500e-01 after 7 iterations"):
+        model.run(t_end=0.1, dt=0.05)

@@ -241,7 +241,7 @@ def reached(
                 np.maximum.at(level, i[go][better], cand[better])
                 grew = True
         now = bare & (level > h0 + eps)
-        if not grew or np.array_equal(now, out):
+        if not grew:  # a level that grew may reach further even if the set did not
             return now
         out = now
     return out
