@@ -331,14 +331,7 @@ def test_a_pile_on_a_pile_conserves_and_tends_to_the_pile_of_the_same_k():
 def test_a_pile_on_a_sloped_support_holds_no_node_below_it():
     # P1's constant flux on a triangle the pile's contact line crosses would draw its
     # bare corner below the support (by 7.6e-4 here): such nodes are held bare
-    dom = fs.Domain.disk(1.0, h=0.05)
-    model = fs.VariationalModel(
-        dom,
-        k=1.0,
-        support=lambda x, y: 0.4 * x + 0.2 * np.sin(3 * y),
-        source=fs.PointSource((0.2, 0.1), 1.0),
-    )
-    res = model.run(t_end=0.4, dt=0.05)
+    _, model, res = _sloped_pile()
     assert not model.faces.steep.any() and (~model.covered()).any()
     _check(res, model)
 
