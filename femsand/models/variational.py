@@ -313,6 +313,7 @@ class VariationalModel(EngineModel):
         self._load_cache: np.ndarray | None = None
         self._step_load: tuple | None = None
         self._warm: dict | None = None
+        self._unsettled = 0  # steps in a row handed back unsettled
         self.faces = steep.SteepSupport(S, self.h0, cfg.k, self._open_mask)
         if self.faces.steep.any() and self.mass != "lumped":
             # measured: on the steep hill every step ran into the pass limit
@@ -503,7 +504,7 @@ class VariationalModel(EngineModel):
         try:
             h, lam, out, sol = self.step(state["h"], t, dt, self._warm)
         except Unsettled as exc:
-            self._unsettled = getattr(self, "_unsettled", 0) + 1
+            self._unsettled += 1
             if self._unsettled > self.max_unsettled_retries:
                 raise
             return StepOutcome(
