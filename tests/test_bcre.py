@@ -68,7 +68,9 @@ def profile_tail(domain, h):
 def test_profile_matches_axisymmetric_reference(growth_domain, reference, nu):
     res = growth(growth_domain, nu)
     err = radial_l2_error(growth_domain, res.h, reference[f"r_nu{nu}"], reference[f"h_nu{nu}"])
-    assert err < 0.02, f"relative L2 distance to the reference {err:.4f}"
+    # 0.0086 / 0.0073 at this mesh size; nu 5 % too large gives 0.0133 at nu = 0.2 (a
+    # nu 5 % too small moves the profile the way the mesh error does: 0.0047)
+    assert err < 0.011, f"relative L2 distance to the reference {err:.4f}"
     # the apex and the rolling layer at mid-flank agree too (m carries the O(h)
     # streamwise diffusion of the upwinding: about -6 % at this mesh size)
     r = np.array([0.3, 0.6])
