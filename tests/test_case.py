@@ -42,14 +42,32 @@ def test_shipped_case_runs_from_the_cli(case, tmp_path, capsys):
     assert last.point_data["thickness"].min() >= -1e-9
 
 
-def test_resume_from_cli_continues_the_series(tmp_path, capsys):
+def test_resume_from_cli_continues_an_interrupted_series(tmp_path, capsys, monkeypatch):
+    import femsand as fs
+
     case = [c for c in CASES if c.stem == "roof"][0]
-    assert (
-        main(["run", str(case), "--out", str(tmp_path), "--quiet", "--checkpoint-every", "3"]) == 0
-    )
-    first = read_pvd(tmp_path / "roof.pvd")
-    assert main(["run", str(case), "--out", str(tmp_path), "--quiet", "--resume"]) == 0
-    assert [t for t, _ in read_pvd(tmp_path / "roof.pvd")] == [t for t, _ in first]
+    args = ["run", str(case), "--quiet", "--checkpoint-every", "3"]
+    assert main([*args, "--out", str(tmp_path / "whole")]) == 0
+    whole = read_pvd(tmp_path / "whole" / "roof.pvd")
+    # Ctrl-C during the eighth step: the run checkpoints the seventh and stops
+    advance = fs.VariationalModel.advance
+
+    def interrupted(self, state, t, dt, estimate=False):
+        if t > 0.65:
+            raise KeyboardInterrupt
+        return advance(self, state, t, dt, estimate)
+
+    monkeypatch.setattr(fs.VariationalModel, "advance", interrupted)
+    out = tmp_path / "cut"
+    assert main([*args, "--out", str(out)]) == 130
+    assert "continue with" in capsys.readouterr().err
+    assert len(read_pvd(out / "roof.pvd")) < len(whole)
+    monkeypatch.setattr(fs.VariationalModel, "advance", advance)
+    assert main([*args, "--out", str(out), "--resume"]) == 0
+    resumed = read_pvd(out / "roof.pvd")
+    assert [t for t, _ in resumed] == [t for t, _ in whole]
+    h = [meshio.read(f).point_data["h"] for _, f in (resumed[-1], whole[-1])]
+    np.testing.assert_allclose(h[0], h[1], rtol=0, atol=1e-12)
 
 
 def _write(tmp_path, text):
