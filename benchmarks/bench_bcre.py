@@ -63,7 +63,6 @@ if os.path.isdir(os.path.join(_REPO, "femsand")) and _REPO not in sys.path:
 import femsand as fs  # noqa: E402
 from femsand.analysis.profiles import radial_l2_error, radial_profile, tail_length  # noqa: E402
 from femsand.mesh.p1 import p1_space  # noqa: E402
-from femsand.mesh.shapes import quarter_disk  # noqa: E402
 from femsand.models.bcre import BCREModel  # noqa: E402
 
 REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "bcre_radial_reference.npz"
@@ -124,7 +123,7 @@ def main(
     progress: float | None = None,
 ) -> list[dict]:
     ref = np.load(REFERENCE)
-    dom = quarter_disk(1.5, h, h_center=h / 4, r_center=0.06, r_pile=1.35, h_outer=3 * h)
+    dom = fs.Domain.quarter_disk(1.5, h, h_center=h / 4, r_center=0.06, r_pile=1.35, h_outer=3 * h)
     M = p1_space(dom.mesh).M
     rc = np.linspace(0.0, 2.0, 4001)
     rp = np.linspace(0.0, 1.45, 1451)

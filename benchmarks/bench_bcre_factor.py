@@ -38,13 +38,12 @@ if os.path.isdir(os.path.join(_REPO, "femsand")) and _REPO not in sys.path:
     sys.path.insert(0, _REPO)
 
 import femsand as fs  # noqa: E402
-from femsand.mesh.shapes import quarter_disk  # noqa: E402
 from femsand.models.bcre import BCREModel  # noqa: E402
 from femsand.solvers.krylov import PermutedLU  # noqa: E402
 
 
 def fig3_model(h: float) -> BCREModel:
-    dom = quarter_disk(1.5, h, h_center=h / 4, r_center=0.06, r_pile=1.35, h_outer=3 * h)
+    dom = fs.Domain.quarter_disk(1.5, h, h_center=h / 4, r_center=0.06, r_pile=1.35, h_outer=3 * h)
     return BCREModel(
         dom, k=1.0, nu=0.01, lam=0.001, source=fs.DiskSource((0.0, 0.0), radius=0.05, rate=1.0)
     )

@@ -29,7 +29,6 @@ import numpy as np  # noqa: E402
 
 import femsand as fs  # noqa: E402
 from femsand.analysis.profiles import radial_profile  # noqa: E402
-from femsand.mesh.shapes import quarter_disk  # noqa: E402
 from femsand.models.bcre import BCREModel  # noqa: E402
 
 STAGES = (0.25, 0.5, 0.75, 1.0)  # heights of the exact cone at the stages
@@ -39,7 +38,7 @@ REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "bcre_radia
 def main(out: str = "out", small: bool = False) -> dict:
     """Run both cases, draw the figure; returns ``{nu: BCREResult}``."""
     h = 0.08 if small else 0.025
-    dom = quarter_disk(1.5, h, h_center=h / 4, r_center=0.06, r_pile=1.35, h_outer=3 * h)
+    dom = fs.Domain.quarter_disk(1.5, h, h_center=h / 4, r_center=0.06, r_pile=1.35, h_outer=3 * h)
     times = [math.pi * H**3 / 3.0 for H in STAGES]
     Path(out).mkdir(parents=True, exist_ok=True)
     runs = {}

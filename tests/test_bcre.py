@@ -17,7 +17,6 @@ import scipy.sparse as sp
 import femsand as fs
 from femsand.analysis.profiles import radial_l2_error, radial_profile, tail_length
 from femsand.errors import ConvergenceError, InputError, SolverFallbackWarning
-from femsand.mesh.shapes import quarter_disk
 from femsand.models.bcre import BCREModel
 
 DATA = Path(__file__).resolve().parent / "data" / "bcre_radial_reference.npz"
@@ -34,7 +33,7 @@ def reference():
 
 @pytest.fixture(scope="module")
 def growth_domain():
-    return quarter_disk(
+    return fs.Domain.quarter_disk(
         1.5, MESH_H, h_center=MESH_H / 4, r_center=0.06, r_pile=1.35, h_outer=3 * MESH_H
     )
 
@@ -129,7 +128,7 @@ def test_outflow_walls_support_and_diffusion_balance():
 
 
 def test_fixed_steps_land_on_the_grid_and_conserve():
-    dom = quarter_disk(1.0, 0.1, h_center=0.03, r_center=0.06)
+    dom = fs.Domain.quarter_disk(1.0, 0.1, h_center=0.03, r_center=0.06)
     model = BCREModel(dom, nu=0.05, lam=0.005, source=fs.DiskSource((0, 0), 0.05, 1.0))
     res = model.run(t_end=0.1, dt=0.02)
     # every grid time is reached exactly; a step whose Newton iteration fails (here the
@@ -144,7 +143,7 @@ def test_fixed_steps_land_on_the_grid_and_conserve():
 
 # ---------------------------------------------------------------------------- lam = 0
 def test_quasistationary_model_is_the_small_lambda_limit():
-    dom = quarter_disk(1.0, 0.07, h_center=0.02, r_center=0.06)
+    dom = fs.Domain.quarter_disk(1.0, 0.07, h_center=0.02, r_center=0.06)
     src = fs.DiskSource((0.0, 0.0), 0.05, 1.0)
     runs = {
         lam: BCREModel(dom, nu=0.05, lam=lam, source=src).run(t_end=0.2)
@@ -168,7 +167,7 @@ def test_quasistationary_model_is_the_small_lambda_limit():
 
 # ---------------------------------------------------------------------------- linear solvers
 def _small_growth(linear_solver, **kw):
-    dom = quarter_disk(1.0, 0.08, h_center=0.025, r_center=0.06)
+    dom = fs.Domain.quarter_disk(1.0, 0.08, h_center=0.025, r_center=0.06)
     model = BCREModel(
         dom,
         nu=0.05,
@@ -207,7 +206,7 @@ def test_krylov_solvers_match_the_direct_solver_to_the_newton_tolerance(direct_g
 def test_nested_dissection_order_gives_the_colamd_run(direct_growth):
     ref_model, ref = direct_growth
     assert ref_model._solver.order is not None  # the default: nested dissection
-    dom = quarter_disk(1.0, 0.08, h_center=0.025, r_center=0.06)
+    dom = fs.Domain.quarter_disk(1.0, 0.08, h_center=0.025, r_center=0.06)
     model = BCREModel(dom, nu=0.05, lam=0.005, source=fs.DiskSource((0, 0), 0.05, 1.0))
     model.nested_dissection = False
     res = model.run(t_end=0.3, dt=0.02)
@@ -222,7 +221,7 @@ def test_reused_newton_matrices_give_the_full_newton_answer(direct_growth):
     (a new matrix every iteration) stop within the Newton tolerance of each other, with
     far fewer factorisations."""
     ref_model, ref = direct_growth
-    dom = quarter_disk(1.0, 0.08, h_center=0.025, r_center=0.06)
+    dom = fs.Domain.quarter_disk(1.0, 0.08, h_center=0.025, r_center=0.06)
     model = BCREModel(dom, nu=0.05, lam=0.005, source=fs.DiskSource((0, 0), 0.05, 1.0))
     model.reuse = False
     full = model.run(t_end=0.3, dt=0.02)
@@ -258,7 +257,7 @@ def test_auto_uses_the_direct_solver_on_small_meshes(coarse_disk):
 
 # ---------------------------------------------------------------------------- numerics
 def test_jacobian_matches_finite_differences():
-    dom = quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)
+    dom = fs.Domain.quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)
     model = BCREModel(
         dom, nu=0.1, lam=0.01, eps_h=0.01, eps_m=0.02, source=fs.DiskSource((0, 0), 0.2, 1.0)
     )
@@ -340,7 +339,7 @@ def _whole_mesh_reference(D, h, m, dt):
 
 @pytest.mark.parametrize("eps", [(0.0, 0.0), (0.01, 0.02)])
 def test_active_triangle_assembly_equals_the_whole_mesh_sums(eps):
-    dom = quarter_disk(1.0, 0.08, h_center=0.03, r_center=0.06)
+    dom = fs.Domain.quarter_disk(1.0, 0.08, h_center=0.03, r_center=0.06)
     model = BCREModel(dom, nu=0.1, lam=0.01, eps_h=eps[0], eps_m=eps[1])
     D = model.disc
     rng = np.random.default_rng(3)
@@ -364,7 +363,7 @@ def test_active_triangle_assembly_equals_the_whole_mesh_sums(eps):
 
 
 def test_jacobian_matches_finite_differences_with_dry_and_flat_triangles():
-    dom = quarter_disk(1.0, 0.12, h_center=0.05, r_center=0.06)
+    dom = fs.Domain.quarter_disk(1.0, 0.12, h_center=0.05, r_center=0.06)
     model = BCREModel(dom, nu=0.1, lam=0.01, eps_h=0.01, source=fs.DiskSource((0, 0), 0.2, 1.0))
     D = model.disc
     h, m, _, _ = _partly_wet_state(D, dom, np.random.default_rng(4))
@@ -376,14 +375,14 @@ def test_jacobian_matches_finite_differences_with_dry_and_flat_triangles():
 
 
 def test_newton_matrix_ordering_pairs_h_and_m_of_a_node():
-    D = BCREModel(quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)).disc
+    D = BCREModel(fs.Domain.quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)).disc
     order = D.ordering
     assert np.array_equal(np.sort(order), np.arange(2 * D.N))
     assert np.array_equal(order[1::2], order[0::2] + D.N)
 
 
 def test_newton_failure_raises_convergence_error():
-    dom = quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)
+    dom = fs.Domain.quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)
     model = BCREModel(
         dom,
         nu=0.01,
@@ -402,7 +401,7 @@ def test_vtk_series_has_the_fields(tmp_path):
 
     from femsand.io.vtk import read_pvd
 
-    dom = quarter_disk(1.0, 0.15, h_center=0.05, r_center=0.06)
+    dom = fs.Domain.quarter_disk(1.0, 0.15, h_center=0.05, r_center=0.06)
     res = BCREModel(dom, nu=0.1, lam=0.01, source=fs.DiskSource((0, 0), 0.05, 1.0)).run(
         t_end=0.05, dt=0.025, output=str(tmp_path / "bcre")
     )

@@ -95,9 +95,8 @@ def test_mass_integrates_linear_functions_exactly(space):
 
 def test_locate_points_inside_outside_and_on_the_boundary_like_a_brute_force_search():
     from femsand.mesh.p1 import locate_points
-    from femsand.mesh.shapes import quarter_disk
 
-    mesh = quarter_disk(1.0, 0.1, h_center=0.02, r_center=0.1).mesh
+    mesh = Domain.quarter_disk(1.0, 0.1, h_center=0.02, r_center=0.1).mesh
     p, t = mesh.p, mesh.t
     rng = np.random.default_rng(5)
     # a disc around the corner (three quarters outside), a box around the mesh, nodes

@@ -305,6 +305,61 @@ class Domain:
         return cls(disk_mesh(radius, h, center, [tuple(q) for q in pts]), open=open, wall=wall)
 
     @classmethod
+    def quarter_disk(
+        cls,
+        radius: float = 1.5,
+        h: float = 0.03,
+        *,
+        h_center: float | None = None,
+        r_center: float = 0.1,
+        r_pile: float | None = None,
+        h_outer: float | None = None,
+    ) -> Domain:
+        r"""Graded unstructured mesh of the quarter disc :math:`x, y \ge 0, r \le R` (gmsh).
+
+        The straight edges ``x = 0`` and ``y = 0`` are walls (boundary group ``"wall"``), the
+        arc is open (group ``"open"``).  For a problem symmetric in ``x`` and ``y`` (a source
+        and support symmetric about both axes) this is exactly the full disc, four times
+        cheaper: the symmetry planes carry no flux.  A source centred at the origin keeps
+        only its quarter inside the domain, so e.g. ``DiskSource((0, 0), a, rate=Q)`` feeds
+        ``Q / 4`` here, which is a pile of the full-disc rate ``Q``.
+
+        Parameters
+        ----------
+        radius : float
+            Disc radius ``R``.
+        h : float
+            Mesh size in the pile region ``r_center < r < r_pile``.
+        h_center : float, optional
+            Size at the origin, within ``r_center`` (default ``h / 3``), growing linearly to
+            ``h`` over the next ``4 (h - h_center)`` in ``r``.
+        r_pile : float, optional
+            Radius beyond which the size grows linearly to ``h_outer`` at ``R``
+            (default: ``R``, no coarsening).
+        h_outer : float, optional
+            Size at the arc (default ``h``).
+
+        Examples
+        --------
+        >>> import femsand as fs
+        >>> dom = fs.Domain.quarter_disk(1.0, 0.2, h_center=0.07, r_center=0.06)
+        >>> sorted(dom.groups), round(dom.area, 1)
+        (['open', 'wall'], 0.8)
+        """
+        sizes = {"radius": radius, "h": h, "r_center": r_center}
+        sizes.update(h_center=h / 3.0 if h_center is None else h_center)
+        sizes.update(r_pile=radius if r_pile is None else r_pile)
+        sizes.update(h_outer=h if h_outer is None else h_outer)
+        for name, value in sizes.items():
+            _check_size(value, name)
+        from femsand.mesh.shapes import quarter_disk_mesh
+
+        mesh = quarter_disk_mesh(
+            radius, h, sizes["h_center"], r_center, sizes["r_pile"], sizes["h_outer"]
+        )
+        return cls(mesh, open="open", wall="wall")
+
+    @classmethod
     def rectangle(
         cls,
         lower: tuple[float, float] = (0.0, 0.0),

@@ -1,16 +1,12 @@
-"""Built-in unstructured meshes generated with gmsh (disk, rectangle)."""
+"""Built-in unstructured meshes generated with gmsh (disk, rectangle, quarter disc); the
+:class:`~femsand.mesh.domain.Domain` classmethods wrap them."""
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 import numpy as np
 from skfem import MeshTri
 
-if TYPE_CHECKING:  # femsand.mesh.domain imports this module
-    from femsand.mesh.domain import Domain
-
-__all__ = ["disk_mesh", "rectangle_mesh", "quarter_disk_mesh", "quarter_disk"]
+__all__ = ["disk_mesh", "rectangle_mesh", "quarter_disk_mesh"]
 
 
 def _generate(build, h: float | None) -> MeshTri:
@@ -159,48 +155,3 @@ def quarter_disk_mesh(
     p = mesh.p.copy()
     p[np.abs(p) < 1e-14 * radius] = 0.0  # exact symmetry planes
     return MeshTri(p, mesh.t, _boundaries=dict(mesh.boundaries))
-
-
-def quarter_disk(
-    radius: float = 1.5,
-    h: float = 0.03,
-    *,
-    h_center: float | None = None,
-    r_center: float = 0.1,
-    r_pile: float | None = None,
-    h_outer: float | None = None,
-) -> Domain:
-    r"""Graded unstructured mesh of the quarter disc :math:`x, y \ge 0, r \le R` (gmsh).
-
-    The straight edges ``x = 0`` and ``y = 0`` are walls (boundary group ``"wall"``), the
-    arc is open (group ``"open"``).  For a problem symmetric in ``x`` and ``y`` (a source
-    and support symmetric about both axes) this is exactly the full disc, four times
-    cheaper: the symmetry planes carry no flux.  A source centred at the origin keeps
-    only its quarter inside the domain, so e.g. ``DiskSource((0, 0), a, rate=Q)`` feeds
-    ``Q / 4`` here, which is a pile of the full-disc rate ``Q``.
-
-    Parameters
-    ----------
-    radius : float
-        Disc radius ``R``.
-    h : float
-        Mesh size in the pile region ``r_center < r < r_pile``.
-    h_center : float, optional
-        Size at the origin, within ``r_center`` (default ``h / 3``), growing linearly to
-        ``h`` over the next ``4 (h - h_center)`` in ``r``.
-    r_pile : float, optional
-        Radius beyond which the size grows linearly to ``h_outer`` at ``R``
-        (default: ``R``, no coarsening).
-    h_outer : float, optional
-        Size at the arc (default ``h``).
-    """
-    from femsand.inputs.fields import real_parameter
-    from femsand.mesh.domain import Domain
-
-    for name, v in (("radius", radius), ("h", h), ("r_center", r_center)):
-        real_parameter(v, name, positive=True)
-    hc = h / 3.0 if h_center is None else real_parameter(h_center, "h_center", positive=True)
-    rp = radius if r_pile is None else real_parameter(r_pile, "r_pile", positive=True)
-    ho = h if h_outer is None else real_parameter(h_outer, "h_outer", positive=True)
-    mesh = quarter_disk_mesh(radius, h, hc, r_center, rp, ho)
-    return Domain(mesh, open="open", wall="wall")
