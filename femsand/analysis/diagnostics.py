@@ -49,8 +49,7 @@ def slope(space: P1Space, h: np.ndarray) -> np.ndarray:
     >>> np.allclose(diagnostics.slope(space, 3 * x + 4 * y), 5.0)
     True
     """
-    g = space.gradient(h)
-    return np.hypot(g[:, 0], g[:, 1])
+    return space.slope(h)
 
 
 def max_slope_ratio(space: P1Space, h: np.ndarray, k: np.ndarray) -> float:

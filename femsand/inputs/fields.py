@@ -86,9 +86,7 @@ def real_parameter(value, name: str, *, positive: bool) -> float:
 def check_support(space: P1Space, h0: np.ndarray, k: np.ndarray, when: str = "") -> None:
     """Refuse a support steeper than the angle of repose, ``|grad h0| > k`` on some
     triangle, naming how many, how steep and where (``when`` names the occasion)."""
-    from femsand.analysis.diagnostics import slope
-
-    ratio = slope(space, h0) / k
+    ratio = space.slope(h0) / k
     if ratio.max() > 1.0 + 1e-9:
         i = int(np.argmax(ratio))
         mesh = space.mesh

@@ -140,6 +140,11 @@ class P1Space:
         """Per-triangle gradient of the P1 function ``u``, shape (T, 2)."""
         return np.column_stack((self.Gx @ u, self.Gy @ u))
 
+    def slope(self, u: np.ndarray) -> np.ndarray:
+        """``|grad u|`` on every triangle, shape (T,)."""
+        g = self.gradient(u)
+        return np.hypot(g[:, 0], g[:, 1])
+
     def integrate(self, u: np.ndarray) -> float:
         r"""Exact integral :math:`\int_\Omega u\,dx` of a P1 function."""
         return float(self.area @ u[self.mesh.t].mean(axis=0))
