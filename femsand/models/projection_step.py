@@ -413,11 +413,12 @@ class ProjectionStep:
         leaves = np.where(self.open, np.clip(rest, 0.0, None), 0.0)
         return leaves, float(rest.sum() - leaves.sum())
 
-    def _transfers(self, bare, absorbed, deficit, lam):
+    def _transfers(self, bare, absorbed, deficit, lam, delivered=None):
         """The loads a pass implies: the ``absorbed`` volumes of the bare nodes routed
-        down the support, minus the ``deficit`` of held nodes taken back where their
-        flux ``lam`` delivered it (:func:`debits`)."""
-        out = self.support.route(bare, absorbed)[0]
+        down the support (``delivered``, if the caller routed them already), minus the
+        ``deficit`` of held nodes taken back where their flux ``lam`` delivered it
+        (:func:`debits`)."""
+        out = self.support.route(bare, absorbed)[0] if delivered is None else delivered.copy()
         if deficit is not None and deficit.any():
             out -= debits(self.space, deficit, lam)
         return out
@@ -526,7 +527,8 @@ class ProjectionStep:
             prev = (built, h_try, lam, sol.state)
             rho = np.where(held, -reaction, 0.0)
             absorbed, deficit = self._split(rho, bare, scale)
-            implied = self._transfers(bare, absorbed, deficit, lam)
+            delivered, carried, through = ss.route(bare, absorbed)
+            implied = self._transfers(bare, absorbed, deficit, lam, delivered)
             mismatch = float(np.abs(implied - transfer).sum())
             # the bare set: nodes that would end below the support become bare, bare
             # nodes a pile reaches are covered; a covered node that would sink is
@@ -539,7 +541,7 @@ class ProjectionStep:
             can = covers < self.max_covers
             cover = reached(ss, self.k_node, bare & can, h_try, h0, eps)
             # a bare node with no lower neighbour that sand reaches cannot pass it on
-            stuck = np.where(bare & ~ss.routable, ss.route(bare, absorbed)[2], 0.0)
+            stuck = np.where(bare & ~ss.routable, through, 0.0)
             cover |= can & (stuck > self.deficit_tol * scale)
             covers += cover
             # a bare node a pile still reaches when it may not be covered again is a
@@ -621,7 +623,6 @@ class ProjectionStep:
                 residual=mismatch / max(scale, 1e-300),
                 iterations=iters,
             )
-        carried = ss.route(bare, absorbed)[1]
         spill = np.where(bare, absorbed - self._known(bare, base, h), 0.0)
         info = dict(
             passes=npass,
